@@ -66,6 +66,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks.timing import cpu_model  # noqa: E402
 from torch_acs.geometry import albo_operators  # noqa: E402
 from torch_acs.geometry.primitives import subdivide  # noqa: E402
 from torch_acs.io.ply import read_ply  # noqa: E402
@@ -220,16 +221,6 @@ def agreement(a, b):
             "max_abs_weight_diff_over_max_weight": float(diff.max() / scale),
             "max_rel_lambda_diff": float(np.max(np.abs(a.lambda_max - b.lambda_max)
                                                 / b.lambda_max))}
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main(argv=None):

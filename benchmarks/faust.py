@@ -57,6 +57,8 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from benchmarks.timing import cpu_model
+
 REPO = Path(__file__).resolve().parents[1]
 RESULT_FORMAT = "torch_acs-correspondence-result/1"
 CHECKPOINT_FORMAT = "torch_acs-correspondence-checkpoint/1"
@@ -178,16 +180,6 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def machine_info(device: torch.device) -> Dict[str, Any]:

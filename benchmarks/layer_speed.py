@@ -74,6 +74,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
 from benchmarks.released_acscnn import ReleasedACSConv, block_operator, load_into_acs  # noqa: E402
 from torch_acs import ACSChebConv, ALBOTransform  # noqa: E402
 from torch_acs.nn import functional as acs_functional  # noqa: E402
@@ -212,11 +213,6 @@ class Problem:
 # Measurements
 # --------------------------------------------------------------------------
 
-def sync(device):
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
 def _storages(t):
     if t.layout == torch.strided:
         return [t.untyped_storage()]
@@ -251,23 +247,15 @@ def time_all(problem, methods, reps, warmup):
     dev = problem.device
     samples = {m: {"fwd": [], "infer": [], "fwd+bwd": []} for m in methods}
 
-    def timed(fn):
-        sync(dev)
-        t0 = time.perf_counter()
-        r = fn()
-        sync(dev)
-        return time.perf_counter() - t0, r
-
     for rep in range(warmup + reps):
-        order = methods[rep % len(methods):] + methods[:rep % len(methods)]
-        for m in order:
+        for m in rotated(methods, rep):
             problem.zero_grad(m)
-            t_fwd, out = timed(lambda: problem.forward(m))
+            t_fwd, out = timed(lambda: problem.forward(m), dev)
             del out
             with torch.no_grad():
-                t_inf, out = timed(lambda: problem.forward(m))
+                t_inf, out = timed(lambda: problem.forward(m), dev)
             del out
-            t_fb, out = timed(lambda: problem.step(m))
+            t_fb, out = timed(lambda: problem.step(m), dev)
             del out
             if rep >= warmup:
                 samples[m]["fwd"].append(t_fwd)
@@ -299,7 +287,7 @@ def peak_child(args):
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
         base = torch.cuda.memory_allocated()
-        out = problem.step(m)
+        problem.step(m)
         torch.cuda.synchronize()
         result.update(kind="cuda max_memory_allocated delta",
                       peak_bytes=torch.cuda.max_memory_allocated() - base)
@@ -315,7 +303,7 @@ def peak_child(args):
             kind = "VmHWM - VmRSS (clear_refs)"
         except OSError:
             kind = "VmHWM - VmRSS (HWM not reset: lower bound may include setup)"
-        out = problem.step(m)
+        problem.step(m)  # the high-water mark covers everything it allocated
         peak_kib = _proc_status_kib("VmHWM")
         result.update(kind=kind, peak_bytes=max(0, peak_kib - base_kib) * 1024,
                       base_rss_bytes=base_kib * 1024)
@@ -512,7 +500,7 @@ def main(argv=None):
                    "device": args.device, "dtype": args.dtype, "reps": args.reps,
                    "warmup": args.warmup, "threads": torch.get_num_threads(),
                    "torch": torch.__version__, "python": platform.python_version(),
-                   "cpu": platform.processor() or platform.machine(),
+                   "cpu": cpu_model(),
                    "cuda_device": (torch.cuda.get_device_name() if args.device == "cuda" else None),
                    "load_average_before": load_before, "load_average_after": load_after,
                    "command": " ".join([Path(sys.argv[0]).name] + (argv if argv else sys.argv[1:]))},

@@ -25,7 +25,6 @@ import os
 import platform
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -36,6 +35,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from benchmarks.layer_speed import FAUST_DEFAULT, load_operator  # noqa: E402
+from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
 from benchmarks.released_acscnn import ReleasedACSConv, ReleasedConvAdapter, load_from_acs  # noqa: E402
 from torch_acs.models import ACSCNN  # noqa: E402
 
@@ -108,9 +108,6 @@ def main(argv=None):
 
     def step(name):
         model, opt = models[name], opts[name]
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         if name.endswith("_bf16"):
             with torch.autocast(device.type, dtype=torch.bfloat16):
@@ -121,19 +118,17 @@ def main(argv=None):
             loss = F.cross_entropy(out, target)
         loss.backward()
         opt.step()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        return time.perf_counter() - t0, loss.item()
+        return loss
 
     times = {name: [] for name in models}
     losses = {name: [] for name in models}
     load_before = os.getloadavg()
     names = list(models)
     for i in range(args.warmup + args.steps):
-        for name in names[i % len(names):] + names[:i % len(names)]:
+        for name in rotated(names, i):
             torch.manual_seed(args.seed + i)  # same dropout mask for every variant at step i
-            t, loss = step(name)
-            losses[name].append(loss)
+            t, loss = timed(lambda: step(name), device)
+            losses[name].append(loss.item())
             if i >= args.warmup:
                 times[name].append(t)
     load_after = os.getloadavg()
@@ -155,7 +150,8 @@ def main(argv=None):
                    "layers": args.layers, "steps": args.steps, "warmup": args.warmup,
                    "shapes_per_epoch": args.shapes_per_epoch, "device": args.device,
                    "threads": torch.get_num_threads(), "torch": torch.__version__,
-                   "python": platform.python_version(), "load_average_before": load_before,
+                   "python": platform.python_version(), "cpu": cpu_model(),
+                   "load_average_before": load_before,
                    "load_average_after": load_after,
                    "command": " ".join([Path(sys.argv[0]).name] + (argv if argv else sys.argv[1:]))},
         "median_step_s": med,

@@ -1,6 +1,5 @@
 """Independent dense references for the tests."""
 import numpy as np
-import torch
 
 
 def dense_operators(index, weight, num_nodes):

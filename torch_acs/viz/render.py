@@ -250,8 +250,7 @@ def open3d_available() -> bool:
         try:
             from open3d.visualization import rendering
 
-            probe = rendering.OffscreenRenderer(16, 16)  # fails without EGL / Vulkan
-            del probe
+            rendering.OffscreenRenderer(16, 16)  # raises without EGL / Vulkan
             _O3D_STATE["available"] = True
         except Exception:  # ImportError, a broken shared library, no driver
             _O3D_STATE["available"] = False
