@@ -414,3 +414,13 @@ def test_synthetic_cache_on_disk(tmp_path, monkeypatch):
     assert torch.equal(again[2].pos, first[2].pos)
     with pytest.raises(pytest.fail.Exception, match='regenerated'):
         SyntheticCorrespondence(tmp_path, num_train=3, pre_transform=T.NormalizeScale())
+
+
+def test_pre_filter_keeps_order_and_rejecting_all_is_an_error():
+    kept = SyntheticCorrespondence(num_train=5, num_vertices=400,
+                                   pre_filter=lambda d: d.name[-1] in '024')
+    assert [d.name for d in kept] == ['train_0000', 'train_0002', 'train_0004']
+    full = SyntheticCorrespondence(num_train=5, num_vertices=400)
+    assert torch.equal(kept[1].pos, full[2].pos)
+    with pytest.raises(RuntimeError, match='pre_filter rejected every one'):
+        SyntheticCorrespondence(num_train=3, num_vertices=400, pre_filter=lambda d: False)

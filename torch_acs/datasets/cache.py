@@ -9,11 +9,12 @@ import tempfile
 import types
 import warnings
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Dict, List, Optional, Tuple
+from typing import Any, BinaryIO, Callable, Dict, Iterable, List, Optional, Tuple
 
 import numpy as np
 import torch
 from torch_geometric.data import Data
+from tqdm.auto import tqdm
 
 CACHE_FORMAT = 'torch_acs-dataset-cache/1'
 
@@ -158,3 +159,27 @@ def load_collated(path: Path, key: str) -> Optional[Tuple[Data, Optional[Dict], 
         warnings.warn(f'Cache file {path} is corrupt or unreadable ({type(error).__name__}: '
                       f'{error}); it is being rebuilt.', CorruptCacheWarning, stacklevel=3)
         return None
+
+
+def prepare_examples(examples: Iterable[Data], pre_filter: Optional[Callable],
+                     pre_transform: Optional[Callable], description: str,
+                     total: Optional[int] = None, progress: Optional[bool] = True) -> List[Data]:
+    """Run ``pre_filter`` then ``pre_transform`` over ``examples`` with a
+    progress bar (``progress=None``: only on a terminal), keeping the order.
+
+    Raises:
+        RuntimeError: when nothing is left (no examples, or all filtered out).
+    """
+    data_list = []
+    bar = tqdm(examples, desc=description, total=total, unit='shape', leave=False,
+               disable=None if progress is None else not progress)
+    for data in bar:
+        if pre_filter is not None and not pre_filter(data):
+            continue
+        if pre_transform is not None:
+            data = pre_transform(data)
+        data_list.append(data)
+    if not data_list:
+        raise RuntimeError(f'{description}: no examples left (none given, or pre_filter '
+                           f'rejected every one)')
+    return data_list

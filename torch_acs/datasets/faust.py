@@ -11,10 +11,10 @@ from typing import Callable, Iterator, List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 from torch_geometric.data import Data, InMemoryDataset
-from tqdm.auto import tqdm
 
 from torch_acs.datasets.cache import (default_cache_root, fingerprint, is_writable_location,
-                                      key_digest, load_collated, save_collated)
+                                      key_digest, load_collated, prepare_examples,
+                                      save_collated)
 from torch_acs.io.ply import read_ply
 
 PathLike = Union[str, os.PathLike]
@@ -269,19 +269,10 @@ class FAUST(InMemoryDataset):
 
     def _read_split(self) -> List[Data]:
         indices: Sequence[int] = SPLITS[self.split]
-        data_list = []
         with self.source.open() as read:
-            for index in tqdm(indices, desc=f'Processing FAUST {self.split}',
-                              disable=not self.log, leave=False):
-                data = _to_data(index, *read(index))
-                if self.pre_filter is not None and not self.pre_filter(data):
-                    continue
-                if self.pre_transform is not None:
-                    data = self.pre_transform(data)
-                data_list.append(data)
-        if not data_list:
-            raise RuntimeError(f'pre_filter rejected every mesh of the FAUST {self.split} split')
-        return data_list
+            return prepare_examples((_to_data(i, *read(i)) for i in indices), self.pre_filter,
+                                    self.pre_transform, f'Processing FAUST {self.split}',
+                                    total=len(indices), progress=self.log)
 
     def __repr__(self) -> str:
         return f'{self.__class__.__name__}({len(self)}, split={self.split!r})'

@@ -26,11 +26,11 @@ from typing import Callable, List, NamedTuple, Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.sparse as sp
 import torch
-from tqdm.auto import tqdm
 from scipy.spatial import ConvexHull
 from torch_geometric.data import Data, InMemoryDataset
 
-from torch_acs.datasets.cache import fingerprint, key_digest, load_collated, save_collated
+from torch_acs.datasets.cache import (fingerprint, key_digest, load_collated, prepare_examples,
+                                      save_collated)
 
 PathLike = Union[str, os.PathLike]
 
@@ -349,20 +349,10 @@ class SyntheticCorrespondence(InMemoryDataset):
                     y=torch.arange(self.num_vertices), name=f'{self.split}_{index:04d}')
 
     def _generate(self) -> List[Data]:
-        data_list = []
-        indices = tqdm(range(self.num_examples), desc=f'Generating synthetic {self.split}',
-                       unit='shape', leave=False, disable=self.num_examples < 8 or None)
-        for index in indices:
-            data = self.example(index)
-            if self.pre_filter is not None and not self.pre_filter(data):
-                continue
-            if self.pre_transform is not None:
-                data = self.pre_transform(data)
-            data_list.append(data)
-        if not data_list:
-            raise RuntimeError('the dataset is empty (num_examples == 0 or pre_filter '
-                               'rejected all)')
-        return data_list
+        return prepare_examples((self.example(i) for i in range(self.num_examples)),
+                                self.pre_filter, self.pre_transform,
+                                f'Generating synthetic {self.split}', total=self.num_examples,
+                                progress=None if self.num_examples >= 8 else False)
 
     def __repr__(self) -> str:
         return (f'{self.__class__.__name__}({len(self)}, split={self.split!r}, '
