@@ -1,11 +1,21 @@
-"""Refine saved FAUST predictions with ZoomOut and score them before and after.
+"""Refine saved FAUST predictions (PMF or ZoomOut) and score them before and after.
 
-    python -m benchmarks.refine runs/acscnn/predictions.npz --out runs/acscnn/zoomout.json
+    python -m benchmarks.refine runs/acscnn/predictions.npz --method pmf --out runs/acscnn/pmf.json
+    python -m benchmarks.refine runs/acscnn/predictions.npz --method zoomout --out runs/acscnn/zoomout.json
 
 Reads ``pred [S, N]``, ``target [S, N]`` and ``names [S]`` (``tr_reg_XXX``)
-from the predictions file, computes the Laplace–Beltrami basis of the
-reference ``tr_reg_000`` once and that of each test shape, runs
-:func:`torch_acs.refine.zoomout` on every shape and writes the Princeton
+from the predictions file and refines every shape's map with
+
+* ``pmf``: :func:`torch_acs.refine.product_manifold_filter`, Gaussian kernels
+  of geodesic distance (the shape's all-pairs heat-method geodesics are
+  computed for it, ~10 s per FAUST shape on one core; the reference's come
+  from the geodesic cache), widths ``--sigmas`` times the reference's median
+  vertex spacing;
+* ``spectral-pmf``: :func:`torch_acs.refine.spectral_product_manifold_filter`
+  (heat kernels in ``--k-end`` eigenfunctions);
+* ``zoomout``: :func:`torch_acs.refine.zoomout` (``--k-start`` .. ``--k-end``),
+
+then writes the Princeton
 scores (``acc_0``, ``acc_0.01``, mean error, curve) before and after, the
 timings and the command to ``--out`` (JSON), and the refined predictions to
 ``--out-npz`` (default: ``--out`` with the suffix ``.npz``).
@@ -25,7 +35,10 @@ import numpy as np
 
 from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 from torch_acs.metrics import GeodesicDistances, princeton_curve
-from torch_acs.refine import laplacian_basis, zoomout
+from torch_acs.geometry.mesh import vertex_masses
+from torch_acs.metrics.geodesic import heat_geodesic_matrix
+from torch_acs.refine import (laplacian_basis, nearest_spacing, product_manifold_filter,
+                              spectral_product_manifold_filter, zoomout)
 
 REFERENCE = 0
 
@@ -48,6 +61,9 @@ def main(argv=None):
     parser.add_argument('predictions', type=Path, help='npz with pred, target, names')
     parser.add_argument('--root', type=Path, default=None,
                         help='MPI-FAUST folder or zip (default: default_faust_root())')
+    parser.add_argument('--method', choices=('pmf', 'spectral-pmf', 'zoomout'), default='pmf')
+    parser.add_argument('--sigmas', type=float, nargs='+', default=[3.0, 2.0, 1.0],
+                        help='pmf: kernel widths in units of the median vertex spacing')
     parser.add_argument('--k-start', type=int, default=20)
     parser.add_argument('--k-end', type=int, default=80)
     parser.add_argument('--step', type=int, default=5)
@@ -73,37 +89,52 @@ def main(argv=None):
     geodesic = GeodesicDistances(reference.pos, reference.face, cache_dir=args.geodesic_cache,
                                  progress=False)
     t0 = time.perf_counter()
-    ref_basis = laplacian_basis(reference.pos, reference.face, args.k_end)
+    ref_basis = (None if args.method == 'pmf'
+                 else laplacian_basis(reference.pos, reference.face, args.k_end))
     ref_basis_s = time.perf_counter() - t0
+    sigmas = [s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
+
+    def refine(mesh, p):
+        if args.method == 'pmf':
+            pos, face = mesh.pos.numpy(), mesh.face.numpy().T
+            distances = heat_geodesic_matrix(pos, face, progress=False)
+            mass = vertex_masses(pos, face, len(pos))
+            return product_manifold_filter(p, distances, geodesic.matrix, mass, sigmas=sigmas)
+        basis = laplacian_basis(mesh.pos, mesh.face, args.k_end)
+        if args.method == 'spectral-pmf':
+            return spectral_product_manifold_filter(p, basis, ref_basis)
+        return zoomout(p, basis, ref_basis, args.k_start, args.k_end, args.step)
 
     refined = np.empty_like(pred)
     per_shape = []
     for s, (name, index) in enumerate(zip(names, indices)):
         mesh = load_faust_mesh(index, root)
         t0 = time.perf_counter()
-        basis = laplacian_basis(mesh.pos, mesh.face, args.k_end)
+        refined[s] = refine(mesh, pred[s])
         t1 = time.perf_counter()
-        refined[s] = zoomout(pred[s], basis, ref_basis, args.k_start, args.k_end, args.step)
-        t2 = time.perf_counter()
         before = princeton_curve(pred[s], target[s], geodesic)
         after = princeton_curve(refined[s], target[s], geodesic)
-        row = {'name': name, 'basis_s': t1 - t0, 'zoomout_s': t2 - t1,
+        row = {'name': name, 'refine_s': t1 - t0,
                'before': {key: before[key] for key in ('acc_0', 'acc_0.01', 'mean_error')},
                'after': {key: after[key] for key in ('acc_0', 'acc_0.01', 'mean_error')}}
         per_shape.append(row)
         print(f"{name}: acc@0 {before['acc_0']:.4f} -> {after['acc_0']:.4f}, "
               f"acc@0.01 {before['acc_0.01']:.4f} -> {after['acc_0.01']:.4f}, "
               f"mean error {before['mean_error']:.4f} -> {after['mean_error']:.4f} "
-              f"({t1 - t0:.1f} s basis + {t2 - t1:.1f} s zoomout)", flush=True)
+              f"({t1 - t0:.1f} s {args.method})", flush=True)
 
     given = sys.argv[1:] if argv is None else list(argv)
     report = {
         'command': ' '.join(shlex.quote(a) for a in ['python', '-m', 'benchmarks.refine'] + given),
         'predictions': str(args.predictions),
-        'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step,
+        'method': args.method,
+        'parameters': ({'sigmas_in_spacings': args.sigmas, 'sigmas': sigmas}
+                       if args.method == 'pmf' else
+                       {'k': args.k_end} if args.method == 'spectral-pmf' else
+                       {'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step}),
         'num_shapes': len(names),
         'reference_basis_s': ref_basis_s,
-        'mean_time_per_shape_s': float(np.mean([r['basis_s'] + r['zoomout_s'] for r in per_shape])),
+        'mean_time_per_shape_s': float(np.mean([r['refine_s'] for r in per_shape])),
         'before': _scores(pred, target, geodesic),
         'after': _scores(refined, target, geodesic),
         'per_shape': per_shape,
