@@ -29,8 +29,29 @@ def load_results(paths: Iterable[str]) -> List[dict]:
     return results
 
 
+def describe(res: dict) -> str:
+    """Model name with the configuration that tells runs apart, e.g.
+    ``acscnn H=4 K=8 4x32 robust`` or ``cheb K=8 4x32``."""
+    if res.get("label"):
+        return res["label"]
+    cfg, model = res.get("config") or {}, res.get("model", "?")
+    if not cfg:
+        return model
+    parts = [model]
+    if model == "acscnn":
+        parts.append(f"H={cfg.get('num_angles')} K={cfg.get('K')}")
+    elif model == "cheb":
+        parts.append(f"K={cfg.get('K')}")
+    parts.append(f"{cfg.get('layers')}x{cfg.get('hidden')}")
+    if model == "acscnn":
+        parts.append("alpha=0" if cfg.get("alpha") == 0 else cfg.get("directions", "?"))
+    if cfg.get("input", "const") != "const":
+        parts.append(f"input={cfg['input']}")
+    return " ".join(str(x) for x in parts)
+
+
 def label(res: dict, with_dataset: bool = False) -> str:
-    name = res.get("label") or res.get("model", "?")
+    name = describe(res)
     if with_dataset:
         name = f"{name} [{res.get('dataset', '?')}]"
     acc0, acc1 = res.get("acc_0"), res.get("acc_0.01")

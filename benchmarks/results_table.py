@@ -5,7 +5,8 @@
 One row per result JSON: model, dataset, acc@0, acc@0.01, epochs, train wall
 time and time per epoch, parameters, machine (CPU model / GPU, threads), torch
 version, and the exact command that produced it.  Rows are sorted by
-dataset, then acc@0 (best first).  Incomplete runs are listed with ``(running)``.
+dataset, then acc@0 (best first).  Runs stopped before their last epoch are
+marked ``(incomplete)``.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional, Sequence
 
-from benchmarks.plot_curves import load_results
+from benchmarks.plot_curves import describe, load_results
 
 COLUMNS = ["model", "dataset", "acc@0", "acc@0.01", "epochs", "wall time", "s/epoch", "params",
            "machine", "torch", "command"]
@@ -50,7 +51,7 @@ def _cell(text) -> str:
 
 def row(res: dict) -> List[str]:
     machine = res.get("machine", {})
-    model = res.get("model", "?") + ("" if res.get("complete") else " (running)")
+    model = describe(res) + ("" if res.get("complete") else " (incomplete)")
     return [model, res.get("dataset", "?"), _pct(res.get("acc_0")), _pct(res.get("acc_0.01")),
             str(res.get("epochs", "?")), _duration(res.get("wall_time_s")),
             "–" if res.get("time_per_epoch_s") is None else f"{res['time_per_epoch_s']:.1f}",

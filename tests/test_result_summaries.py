@@ -1,0 +1,41 @@
+"""Result tables: run descriptions and the per-seed summary (benchmarks/)."""
+from benchmarks.plot_curves import describe
+from benchmarks.results_table import results_table
+from benchmarks.seed_summary import group_runs, summary_table
+
+
+def _result(seed, accs, directions="robust", alpha=10.0, model="acscnn", complete=True):
+    cfg = {"seed": seed, "num_angles": 4, "K": 8, "layers": 4, "hidden": 32,
+           "directions": directions, "alpha": alpha, "input": "const"}
+    return {"model": model, "dataset": "faust", "config": cfg, "complete": complete,
+            "acc_0": accs[-1], "acc_0.01": accs[-1] + 0.01, "epochs": len(accs),
+            "history": [{"epoch": i + 1, "test_acc_0": a} for i, a in enumerate(accs)],
+            "command": f"python -m benchmarks.faust --seed {seed}"}
+
+
+def test_describe_tells_variants_apart():
+    assert describe(_result(0, [0.5])) == "acscnn H=4 K=8 4x32 robust"
+    assert describe(_result(0, [0.5], directions="released")) == "acscnn H=4 K=8 4x32 released"
+    assert describe(_result(0, [0.5], alpha=0.0)) == "acscnn H=4 K=8 4x32 alpha=0"
+    assert describe(_result(0, [0.5], model="gcn")) == "gcn 4x32"
+    assert describe({"model": "gcn"}) == "gcn"
+
+
+def test_seed_summary_groups_and_averages():
+    runs = [_result(1, [0.2, 0.6]), _result(0, [0.4, 0.8]), _result(0, [0.1, 0.3], alpha=0.0)]
+    groups = group_runs(runs)
+    assert sorted(len(v) for v in groups.values()) == [1, 2]
+    robust = groups[("acscnn H=4 K=8 4x32 robust", "faust")]
+    assert [r["config"]["seed"] for r in robust] == [0, 1]
+    table = summary_table(runs)
+    line = next(l for l in table.splitlines() if "robust" in l)
+    assert "30.0 (40.0/20.0), 70.0 (80.0/60.0)" in line
+    assert "70.00 % (60.00–80.00)" in line and "71.00 % (61.00–81.00)" in line
+    assert "| 0, 1 | 2 |" in line
+
+
+def test_results_table_marks_incomplete_runs():
+    table = results_table([_result(0, [0.9]), _result(1, [0.5], complete=False)])
+    lines = table.strip().splitlines()
+    assert "(incomplete)" in lines[3] and "(incomplete)" not in lines[2]
+    assert "90.00 %" in lines[2]
