@@ -142,7 +142,7 @@ def main(argv=None):
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     out_npz.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out_npz, pred=refined.astype(np.int32), target=target.astype(np.int32),
+    np.savez_compressed(out_npz, pred=refined.astype(np.int32), target=target.astype(np.int32),
              names=np.asarray(names),
              per_shape_acc_0=np.array([r['after']['acc_0'] for r in per_shape]))
     tmp = args.out.with_name(args.out.name + f'.tmp{os.getpid()}')
