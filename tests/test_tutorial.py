@@ -24,5 +24,8 @@ def test_tutorial_code_runs(tmp_path, monkeypatch, recwarn):
     assert len(folders) == 2  # one processed folder per pre-transform recipe
     assert (Path(scope["root"]) / "cyl.png").stat().st_size > 1000
     assert all(v.shape[1] == 32 for v in scope["outs"].values())
+    # the refinement example repairs the one-edge errors it plants
+    assert (scope["pred"] == scope["truth"]).mean() < 0.8
+    assert (scope["refined"] == scope["truth"]).mean() > 0.99
     # switching recipes rebuilt without PyG's "pre_transform differs" warning
     assert not [w for w in recwarn if "pre_transform" in str(w.message)]
