@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import Callable, List, Optional, Sequence
 
 from benchmarks.plot_curves import describe, load_results
 
@@ -68,18 +68,25 @@ def results_table(results: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.results_table",
-                                description=__doc__.split("\n\n")[0])
+def table_cli(argv: Optional[Sequence[str]], prog: str, description: str,
+              make_table: Callable[[List[dict]], str]) -> int:
+    """Command line shared by the result tables: result files in, markdown out
+    (stdout, and ``--out`` when given)."""
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("results", nargs="+", help="result JSON files or run folders")
     p.add_argument("--out", default=None, help="also write the table to this file")
     args = p.parse_args(argv)
-    table = results_table(load_results(args.results))
+    table = make_table(load_results(args.results))
     sys.stdout.write(table)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(table, encoding="utf-8")
     return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    return table_cli(argv, "python -m benchmarks.results_table", __doc__.split("\n\n")[0],
+                     results_table)
 
 
 if __name__ == "__main__":

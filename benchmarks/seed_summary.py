@@ -9,14 +9,13 @@ and the final acc@0 / acc@0.01 as mean and range.
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 from collections import defaultdict
-from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from benchmarks.plot_curves import describe, load_results
+from benchmarks.plot_curves import describe
+from benchmarks.results_table import table_cli
 
 
 def _pct(x: Optional[float]) -> str:
@@ -64,17 +63,8 @@ def summary_table(results: Sequence[dict]) -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.seed_summary",
-                                description=__doc__.split("\n\n")[0])
-    p.add_argument("results", nargs="+", help="result JSON files or run folders")
-    p.add_argument("--out", default=None, help="also write the table to this file")
-    args = p.parse_args(argv)
-    table = summary_table(load_results(args.results))
-    sys.stdout.write(table)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(table, encoding="utf-8")
-    return 0
+    return table_cli(argv, "python -m benchmarks.seed_summary", __doc__.split("\n\n")[0],
+                     summary_table)
 
 
 if __name__ == "__main__":

@@ -2,23 +2,17 @@
 import numpy as np
 import pytest
 
+from conftest import bumpy_sphere
 from torch_acs.geometry.mesh import vertex_masses
-from torch_acs.geometry.primitives import icosphere
 from torch_acs.metrics.geodesic import heat_geodesic_matrix
 from torch_acs.refine import (gaussian_kernel, laplacian_basis, nearest_spacing,
                               product_manifold_filter, spectral_product_manifold_filter)
 
 
-def _bumpy_sphere():
-    pos, face = icosphere(3)
-    x, y, z = pos.T
-    return pos * (1 + 0.25 * x * y + 0.15 * z ** 3 + 0.1 * x)[:, None], face
-
-
 @pytest.fixture(scope='module')
 def pair():
     """Reference and a rotated copy with permuted labels; shape vertex i is reference perm[i]."""
-    pos, face = _bumpy_sphere()
+    pos, face = bumpy_sphere(3)
     rng = np.random.default_rng(1)
     perm = rng.permutation(len(pos))
     rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
