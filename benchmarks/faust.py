@@ -113,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", help="cpu, cuda, cuda:1, ... or auto")
     p.add_argument("--threads", type=int, default=None,
                    help="torch.set_num_threads (default: all cores)")
+    p.add_argument("--flush-denormal", choices=("on", "off"), default=None,
+                   help="torch.set_flush_denormal on the CPU: subnormal floats as zero "
+                        "(default: on for new runs, as the checkpoint for --resume; "
+                        "denormals made some baselines' steps 4-8x slower here)")
     p.add_argument("--input", choices=("const", "xyz"), default="const",
                    help="vertex input: constant 1, or centred coordinates")
     # architecture
@@ -443,9 +447,24 @@ def _save_checkpoint(path: Path, state: Dict[str, Any]) -> None:
     _atomic_write(path, lambda f: torch.save(state, f))
 
 
+def flush_denormal_enabled() -> bool:
+    """Whether the CPU currently flushes subnormal floats (probed: torch has no getter)."""
+    return float(torch.tensor([1e-39], dtype=torch.float32).mul(2.0)) == 0.0
+
+
 def run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     """Parse ``argv`` (default ``sys.argv[1:]``), train, evaluate, write the
-    outputs and return the result dict (also in ``<out>/result.json``)."""
+    outputs and return the result dict (also in ``<out>/result.json``).
+
+    The process's flush-denormal state is restored on return."""
+    before = flush_denormal_enabled()
+    try:
+        return _run(argv)
+    finally:
+        torch.set_flush_denormal(before)
+
+
+def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     cfg = resolve_config(args)
@@ -468,6 +487,10 @@ def run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         for key in ("lr", "lr_decay_epoch", "kernel_size"):
             if args.__dict__.get(key) is None:
                 cfg[key] = stored[key]
+        # runs from before the option existed computed with denormals kept
+        stored = dict(stored, flush_denormal=stored.get("flush_denormal", "off"))
+        if cfg["flush_denormal"] is None:
+            cfg["flush_denormal"] = stored["flush_denormal"]
         diff = {k: (stored.get(k), v) for k, v in _identity(cfg).items() if stored.get(k) != v}
         if diff:
             raise SystemExit(f"--resume with a different configuration than {ckpt_path}: "
@@ -475,8 +498,11 @@ def run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
     elif cfg["resume"]:
         log(f"no checkpoint in {out}; starting afresh")
 
+    if cfg["flush_denormal"] is None:
+        cfg["flush_denormal"] = "on"
     torch.set_num_threads(cfg["threads"])
     device = resolve_device(cfg["device"])
+    torch.set_flush_denormal(cfg["flush_denormal"] == "on")  # a no-op off x86 CPUs
     warnings.filterwarnings("ignore", message=".*non-optimized CPU version of `SplineConv`.*")
     log(f"{_command(argv)}")
     log(f"model {cfg['model']}, dataset {cfg['dataset']}, device {device}, "

@@ -250,3 +250,31 @@ def test_main_job_end_to_end(tmp_path):
         assert res["complete"] and res["dataset"] == "synthetic" and res["epochs"] == 2
         assert res["config"]["hidden"] == 8 and res["config"]["lr_decay_epoch"] == 0
     assert (tmp_path / "main" / "summary.md").exists() and (tmp_path / "main" / "curves.png").exists()
+
+
+def test_flush_denormal_is_recorded_restored_and_kept_on_resume(tmp_path):
+    torch.set_flush_denormal(False)
+    assert not harness.flush_denormal_enabled()
+    res = _run(tmp_path, "run", "--stop-after", "1", model="gcn", epochs=2)
+    assert res["config"]["flush_denormal"] == "on"
+    assert not harness.flush_denormal_enabled()  # the caller's state is back
+    # a checkpoint from before the option existed resumes with denormals kept
+    path = tmp_path / "run" / "checkpoint.pt"
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    del ckpt["config"]["flush_denormal"]
+    torch.save(ckpt, path)
+    with pytest.raises(SystemExit, match="flush_denormal"):
+        _run(tmp_path, "run", "--resume", "--flush-denormal", "on", model="gcn", epochs=2)
+    resumed = _run(tmp_path, "run", "--resume", model="gcn", epochs=2)
+    assert resumed["complete"] and resumed["config"]["flush_denormal"] == "off"
+
+
+def test_flush_denormal_probe():
+    try:
+        if not torch.set_flush_denormal(True):
+            pytest.skip("this CPU has no flush-denormal mode")
+        assert harness.flush_denormal_enabled()
+        torch.set_flush_denormal(False)
+        assert not harness.flush_denormal_enabled()
+    finally:
+        torch.set_flush_denormal(False)
