@@ -24,9 +24,29 @@ def load_results(paths: Iterable[str]) -> List[dict]:
             path = path / "result.json"
         with open(path, encoding="utf-8") as f:
             res = json.load(f)
+        if "method" in res and "after" in res:  # a benchmarks.refine report
+            res = refined_result(res, path)
         res["_path"] = str(path)
         results.append(res)
     return results
+
+
+def refined_result(report: dict, path: Path) -> dict:
+    """A :mod:`benchmarks.refine` report as a result: the refined map's curve,
+    labelled with the training run it refines and the method."""
+    source = report.get("source")
+    train_json = Path(report.get("predictions", "")).with_name("result.json")
+    if source is None and train_json.exists():
+        source = json.loads(train_json.read_text(encoding="utf-8"))
+    after = report["after"]
+    res = dict(source or {}, complete=True, command=report.get("command"),
+               acc_0=after["acc_0"], **{"acc_0.01": after["acc_0.01"]},
+               princeton={"thresholds": after["thresholds"], "curve": after["curve"],
+                          "normalise": (source or {}).get("config", {}).get("normalise",
+                                                                             "sqrt_area")})
+    res["label"] = (describe(source) if source else "predictions") + f" + {report['method']}"
+    res.setdefault("dataset", "faust")
+    return res
 
 
 def describe(res: dict) -> str:
@@ -90,11 +110,10 @@ def plot_curves(results: Sequence[dict], out: str, title: Optional[str] = None) 
     ax.grid(True, alpha=0.3)
     datasets = sorted({res.get("dataset", "?") for res in results if res.get("princeton")})
     ax.set_title(title or f"Princeton benchmark ({', '.join(datasets) or 'no results'})")
-    if drawn:
-        ax.legend(loc="best", fontsize=8)
+    if drawn:  # beside the axes: many curves crowd the top-left corner
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(out)
+    fig.savefig(out, bbox_inches="tight")
     plt.close(fig)
     return drawn
 

@@ -50,6 +50,16 @@ def _mesh_index(name: str) -> int:
     return int(match.group(1))
 
 
+def _source_run(predictions: Path):
+    """Model, dataset, epochs and config of the run that wrote ``predictions``
+    (its ``result.json`` beside it), or None."""
+    path = Path(predictions).with_name('result.json')
+    if not path.exists():
+        return None
+    res = json.loads(path.read_text(encoding='utf-8'))
+    return {key: res.get(key) for key in ('model', 'dataset', 'epochs', 'config', 'command')}
+
+
 def _scores(pred, target, geodesic):
     r = princeton_curve(pred, target, geodesic)
     return {'acc_0': r['acc_0'], 'acc_0.01': r['acc_0.01'], 'mean_error': r['mean_error'],
@@ -127,6 +137,7 @@ def main(argv=None):
     report = {
         'command': ' '.join(shlex.quote(a) for a in ['python', '-m', 'benchmarks.refine'] + given),
         'predictions': str(args.predictions),
+        'source': _source_run(args.predictions),
         'method': args.method,
         'parameters': ({'sigmas_in_spacings': args.sigmas, 'sigmas': sigmas}
                        if args.method == 'pmf' else

@@ -39,3 +39,22 @@ def test_results_table_marks_incomplete_runs():
     lines = table.strip().splitlines()
     assert "(incomplete)" in lines[3] and "(incomplete)" not in lines[2]
     assert "90.00 %" in lines[2]
+
+
+def test_refinement_report_plots_as_its_own_curve(tmp_path):
+    import json
+
+    from benchmarks.plot_curves import load_results, plot_curves
+
+    run = _result(0, [0.8])
+    report = {"method": "pmf", "command": "python -m benchmarks.refine p.npz --method pmf",
+              "predictions": str(tmp_path / "elsewhere" / "predictions.npz"),
+              "source": {k: run[k] for k in ("model", "dataset", "epochs", "config")},
+              "after": {"acc_0": 0.95, "acc_0.01": 0.97, "thresholds": [0.0, 0.05, 0.1],
+                        "curve": [0.95, 0.99, 1.0]}}
+    path = tmp_path / "pmf.json"
+    path.write_text(json.dumps(report))
+    (res,) = load_results([str(path)])
+    assert describe(res) == "acscnn H=4 K=8 4x32 robust + pmf"
+    assert res["acc_0"] == 0.95 and res["princeton"]["curve"] == [0.95, 0.99, 1.0]
+    assert plot_curves([res], str(tmp_path / "c.png")) == 1
