@@ -178,6 +178,7 @@ def train(args):
                       wall_seconds=time.perf_counter() - start)
         (out / "result.json").write_text(json.dumps(result, indent=1))
         print(f"test exact-hit rate {100 * result['test_acc_0']:.2f}%  -> {out}")
+    del model, opt  # before the process group goes (see torch_acs.distributed.cleanup)
     cleanup(ctx)
     return result
 

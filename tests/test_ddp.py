@@ -99,6 +99,7 @@ def _worker(rank, world_size, port, data_path, out_dir):
     final = {k: p.detach().clone() for k, p in model.module.named_parameters()}
     torch.save(dict(grads=grads, start=start, final=final, losses=losses, names=names),
                os.path.join(out_dir, f"rank{rank}.pt"))
+    del model, opt
     cleanup(ctx)
 
 

@@ -27,6 +27,7 @@ with its own batch unless the model is converted with
 """
 from __future__ import annotations
 
+import gc
 import os
 from dataclasses import dataclass
 from typing import Callable, Optional, Tuple
@@ -94,7 +95,17 @@ def init_distributed(backend: Optional[str] = None, device: Optional[str] = None
 
 
 def cleanup(ctx: DistContext) -> None:
+    """Wait for every process, then destroy the process group.
+
+    Drop the :class:`~torch.nn.parallel.DistributedDataParallel` model (and
+    its optimiser) *before* calling this (``del model, opt``): a DDP reducer
+    that outlives the group becomes its last owner, and when it is freed later,
+    with the GIL held, Gloo's destructor joins worker threads that wait for the
+    GIL (a deadlock seen here under ``torchrun``).
+    """
     if ctx.distributed and dist.is_initialized():
+        gc.collect()  # reducers already released by the caller go now
+        barrier(ctx)  # no collective of another process still in flight
         dist.destroy_process_group()
 
 
