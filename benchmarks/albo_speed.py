@@ -49,7 +49,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -66,6 +65,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks.report import write_json  # noqa: E402
 from benchmarks.timing import cpu_model  # noqa: E402
 from torch_acs.geometry import albo_operators  # noqa: E402
 from torch_acs.geometry.primitives import subdivide  # noqa: E402
@@ -312,12 +312,8 @@ def main(argv=None):
         if v["cpu"]:
             print(f"slope of log t vs log N ({k}): {v['cpu']['slope']:.2f} (CPU), "
                   f"{v['wall']['slope']:.2f} (wall)")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    os.replace(tmp, out)
-    print(f"wrote {out}")
+    write_json(args.out, result)
+    print(f"wrote {args.out}")
     return result
 
 

@@ -57,6 +57,7 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from benchmarks.report import write_json  # noqa: F401 (also used by benchmarks.evaluate)
 from benchmarks.timing import cpu_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -235,23 +236,6 @@ def _atomic_write(path: Path, write) -> None:
     from torch_acs.datasets.cache import atomic_write
 
     atomic_write(path, write)
-
-
-def write_json(path: Path, obj: Any) -> None:
-    text = json.dumps(obj, indent=1, default=_json_default).encode()
-    _atomic_write(Path(path), lambda f: f.write(text + b"\n"))
-
-
-def _json_default(obj):
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 class Logger:

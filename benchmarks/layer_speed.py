@@ -74,6 +74,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks.report import script_command, write_json  # noqa: E402
 from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
 from benchmarks.released_acscnn import ReleasedACSConv, block_operator, load_into_acs  # noqa: E402
 from torch_acs import ACSChebConv, ALBOTransform  # noqa: E402
@@ -503,7 +504,7 @@ def main(argv=None):
                    "cpu": cpu_model(),
                    "cuda_device": (torch.cuda.get_device_name() if args.device == "cuda" else None),
                    "load_average_before": load_before, "load_average_after": load_after,
-                   "command": " ".join([Path(sys.argv[0]).name] + (argv if argv else sys.argv[1:]))},
+                   "command": script_command(argv)},
         "median_ms": {m: {ph: v * 1e3 for ph, v in d.items()} for m, d in med.items()},
         "samples_ms": {m: {ph: [x * 1e3 for x in v] for ph, v in d.items()} for m, d in samples.items()},
         "saved_for_backward_bytes": saved,
@@ -513,10 +514,8 @@ def main(argv=None):
         "checks": checks,
         "bf16_accuracy": accuracy,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    write_json(args.out, result)
+    print(f"wrote {args.out}")
     return result
 
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import shlex
 import sys
@@ -33,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.report import write_json
+from torch_acs.datasets.cache import atomic_write
 from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.geometry.mesh import vertex_masses
@@ -102,7 +103,8 @@ def main(argv=None):
     ref_basis = (None if args.method == 'pmf'
                  else laplacian_basis(reference.pos, reference.face, args.k_end))
     ref_basis_s = time.perf_counter() - t0
-    sigmas = [s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
+    sigmas = ([s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
+              if args.method == 'pmf' else None)
 
     def refine(mesh, p):
         if args.method == 'pmf':
@@ -151,14 +153,10 @@ def main(argv=None):
         'per_shape': per_shape,
         'refined_predictions': str(out_npz),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    out_npz.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_npz, pred=refined.astype(np.int32), target=target.astype(np.int32),
-             names=np.asarray(names),
-             per_shape_acc_0=np.array([r['after']['acc_0'] for r in per_shape]))
-    tmp = args.out.with_name(args.out.name + f'.tmp{os.getpid()}')
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, args.out)
+    atomic_write(out_npz, lambda f: np.savez_compressed(
+        f, pred=refined.astype(np.int32), target=target.astype(np.int32),
+        names=np.asarray(names), per_shape_acc_0=np.array([r['after']['acc_0'] for r in per_shape])))
+    write_json(args.out, report)
     b, a = report['before'], report['after']
     print(f"all {len(names)}: acc@0 {b['acc_0']:.4f} -> {a['acc_0']:.4f}, "
           f"acc@0.01 {b['acc_0.01']:.4f} -> {a['acc_0.01']:.4f}, "

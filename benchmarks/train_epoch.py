@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import os
 import platform
 import statistics
@@ -35,6 +34,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from benchmarks.layer_speed import FAUST_DEFAULT, load_operator  # noqa: E402
+from benchmarks.report import script_command, write_json  # noqa: E402
 from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
 from benchmarks.released_acscnn import ReleasedACSConv, ReleasedConvAdapter, load_from_acs  # noqa: E402
 from torch_acs.models import ACSCNN  # noqa: E402
@@ -153,7 +153,7 @@ def main(argv=None):
                    "python": platform.python_version(), "cpu": cpu_model(),
                    "load_average_before": load_before,
                    "load_average_after": load_after,
-                   "command": " ".join([Path(sys.argv[0]).name] + (argv if argv else sys.argv[1:]))},
+                   "command": script_command(argv)},
         "median_step_s": med,
         "epoch_s_extrapolated": {k: v * args.shapes_per_epoch for k, v in med.items()},
         "step_samples_s": times,
@@ -162,10 +162,8 @@ def main(argv=None):
         "ratio_vs_released": ({k: v / med["released"] for k, v in med.items()}
                               if "released" in med else None),
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"wrote {out}")
+    write_json(args.out, result)
+    print(f"wrote {args.out}")
     return result
 
 

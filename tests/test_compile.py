@@ -40,6 +40,15 @@ def _fwd_bwd(module, x, index, weight):
     return out.detach(), x.grad.clone(), grads
 
 
+def _assert_same_fwd_bwd(compiled, eager):
+    """Outputs, input gradients and parameter gradients of two ``_fwd_bwd`` results agree."""
+    (out_c, gx_c, gw_c), (out_e, gx_e, gw_e) = compiled, eager
+    torch.testing.assert_close(out_c, out_e, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(gx_c, gx_e, rtol=1e-4, atol=1e-4)
+    for name in gw_e:
+        torch.testing.assert_close(gw_c[name], gw_e[name], rtol=1e-4, atol=1e-3)
+
+
 @pytest.fixture(autouse=True)
 def _fresh_dynamo():
     torch._dynamo.reset()
@@ -66,12 +75,8 @@ def test_reference_filter_compiles_without_graph_breaks(mesh):
     explanation = torch._dynamo.explain(model)(x, index, weight)
     assert explanation.graph_break_count == 0, explanation.break_reasons
     compiled = torch.compile(model, fullgraph=True, backend="aot_eager")  # inductor: below
-    out_e, gx_e, gw_e = _fwd_bwd(model, x, index, weight)
-    out_c, gx_c, gw_c = _fwd_bwd(compiled, x, index, weight)
-    torch.testing.assert_close(out_c, out_e, rtol=1e-4, atol=1e-4)
-    torch.testing.assert_close(gx_c, gx_e, rtol=1e-4, atol=1e-4)
-    for name in gw_e:
-        torch.testing.assert_close(gw_c[name], gw_e[name], rtol=1e-4, atol=1e-3)
+    eager = _fwd_bwd(model, x, index, weight)
+    _assert_same_fwd_bwd(_fwd_bwd(compiled, x, index, weight), eager)
 
 
 # both forward schedules; inductor once, the cheaper aot_eager backend for the other
@@ -80,14 +85,10 @@ def test_compiled_layer_matches_eager(mesh, c_in, c_out, backend):
     torch.manual_seed(0)
     conv = ACSChebConv(c_in, c_out, K=5, num_angles=4)
     x, index, weight = _inputs(mesh, c_in)
-    out_e, gx_e, gw_e = _fwd_bwd(conv, x, index, weight)
+    eager = _fwd_bwd(conv, x, index, weight)
     compiled = torch.compile(conv, fullgraph=True, backend=backend)
     for _ in range(2):  # the second call runs the cached graphs
-        out_c, gx_c, gw_c = _fwd_bwd(compiled, x, index, weight)
-        torch.testing.assert_close(out_c, out_e, rtol=1e-4, atol=1e-4)
-        torch.testing.assert_close(gx_c, gx_e, rtol=1e-4, atol=1e-4)
-        for name in gw_e:
-            torch.testing.assert_close(gw_c[name], gw_e[name], rtol=1e-4, atol=1e-3)
+        _assert_same_fwd_bwd(_fwd_bwd(compiled, x, index, weight), eager)
 
 
 needs_custom_op = pytest.mark.skipif(F.acs_chebyshev_op is None,
@@ -120,12 +121,8 @@ def test_compiled_layer_new_mesh_sizes_and_k1(mesh):
         compiled = torch.compile(conv, fullgraph=True, backend="aot_eager")
         for m in (mesh, other, mesh):
             x, index, weight = _inputs(m, 6, seed=K)
-            out_e, gx_e, gw_e = _fwd_bwd(conv, x, index, weight)
-            out_c, gx_c, gw_c = _fwd_bwd(compiled, x, index, weight)
-            torch.testing.assert_close(out_c, out_e, rtol=1e-4, atol=1e-4)
-            torch.testing.assert_close(gx_c, gx_e, rtol=1e-4, atol=1e-4)
-            for name in gw_e:
-                torch.testing.assert_close(gw_c[name], gw_e[name], rtol=1e-4, atol=1e-3)
+            eager = _fwd_bwd(conv, x, index, weight)
+            _assert_same_fwd_bwd(_fwd_bwd(compiled, x, index, weight), eager)
 
 
 def test_compiled_fallbacks_match_eager(mesh):
