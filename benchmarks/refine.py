@@ -9,7 +9,7 @@ from the predictions file and refines every shape's map with
 * ``pmf``: :func:`torch_acs.refine.product_manifold_filter`, Gaussian kernels
   of geodesic distance (the shape's all-pairs heat-method geodesics are
   computed for it, ~10 s per FAUST shape on one core; the reference's come
-  from the geodesic cache), widths ``--sigmas`` times the reference's median
+  from the geodesic cache, its kernels built once for all shapes), widths ``--sigmas`` times the reference's median
   vertex spacing;
 * ``spectral-pmf``: :func:`torch_acs.refine.spectral_product_manifold_filter`
   (heat kernels in ``--k-end`` eigenfunctions);
@@ -38,8 +38,8 @@ from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.geometry.mesh import vertex_masses
 from torch_acs.metrics.geodesic import heat_geodesic_matrix
-from torch_acs.refine import (laplacian_basis, nearest_spacing, product_manifold_filter,
-                              spectral_product_manifold_filter, zoomout)
+from torch_acs.refine import (gaussian_kernel, laplacian_basis, nearest_spacing,
+                              product_manifold_filter, spectral_product_manifold_filter, zoomout)
 
 REFERENCE = 0
 
@@ -105,13 +105,18 @@ def main(argv=None):
     ref_basis_s = time.perf_counter() - t0
     sigmas = ([s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
               if args.method == 'pmf' else None)
+    t0 = time.perf_counter()
+    ref_kernels = ([gaussian_kernel(geodesic.matrix, s) for s in sigmas]
+                   if args.method == 'pmf' else None)
+    ref_kernels_s = time.perf_counter() - t0
 
     def refine(mesh, p):
         if args.method == 'pmf':
             pos, face = mesh.pos.numpy(), mesh.face.numpy().T
             distances = heat_geodesic_matrix(pos, face, progress=False)
             mass = vertex_masses(pos, face, len(pos))
-            return product_manifold_filter(p, distances, geodesic.matrix, mass, sigmas=sigmas)
+            return product_manifold_filter(p, distances, geodesic.matrix, mass, sigmas=sigmas,
+                                           ref_kernels=ref_kernels)
         basis = laplacian_basis(mesh.pos, mesh.face, args.k_end)
         if args.method == 'spectral-pmf':
             return spectral_product_manifold_filter(p, basis, ref_basis)
@@ -147,6 +152,7 @@ def main(argv=None):
                        {'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step}),
         'num_shapes': len(names),
         'reference_basis_s': ref_basis_s,
+        'reference_kernels_s': ref_kernels_s,
         'mean_time_per_shape_s': float(np.mean([r['refine_s'] for r in per_shape])),
         'before': _scores(pred, target, geodesic),
         'after': _scores(refined, target, geodesic),

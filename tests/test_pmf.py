@@ -1,5 +1,6 @@
 """Product manifold filter (torch_acs.refine.pmf)."""
 import numpy as np
+import scipy.sparse as sp
 import pytest
 
 from conftest import bumpy_sphere
@@ -60,6 +61,22 @@ def test_geodesic_pmf_keeps_the_true_map(pair):
     assert (out == pair['perm']).mean() > 0.99
 
 
+def test_precomputed_reference_kernels_give_the_same_map(pair):
+    perm, d_ref = pair['perm'], pair['d_ref']
+    pred = _corrupt(perm, 0.3, seed=5, local_to=d_ref)
+    sigmas = [s * nearest_spacing(d_ref) for s in (3.0, 2.0, 1.0)]
+    kernels = [gaussian_kernel(d_ref, s) for s in sigmas]
+    built = product_manifold_filter(pred, pair['d_shape'], d_ref, pair['mass'], sigmas=sigmas)
+    reused = product_manifold_filter(pred, pair['d_shape'], d_ref, pair['mass'], sigmas=sigmas,
+                                     ref_kernels=kernels)
+    np.testing.assert_array_equal(built, reused)
+    # the given kernels are the ones used: identity kernels leave no overlap to vote with
+    eye = [sp.identity(len(d_ref), format='csr') for _ in sigmas]
+    blind = product_manifold_filter(pred, pair['d_shape'], d_ref, pair['mass'], sigmas=sigmas,
+                                    ref_kernels=eye)
+    assert (blind == perm).mean() < (reused == perm).mean() - 0.05
+
+
 def test_geodesic_pmf_is_label_equivariant(pair):
     """Relabelling the reference relabels the refined map the same way."""
     perm, d_ref = pair['perm'], pair['d_ref']
@@ -100,6 +117,14 @@ def test_argument_checks(pair):
         product_manifold_filter(pair['perm'], d_s, d_r, sigmas=[0.1, -1.0])
     with pytest.raises(ValueError, match='shape_mass'):
         product_manifold_filter(pair['perm'], d_s, d_r, shape_mass=np.full(n, np.nan))
+    with pytest.raises(ValueError, match='needs the sigmas'):
+        product_manifold_filter(pair['perm'], d_s, d_r, ref_kernels=[sp.identity(n)])
+    with pytest.raises(ValueError, match='one \\['):
+        product_manifold_filter(pair['perm'], d_s, d_r, sigmas=[0.1, 0.05],
+                                ref_kernels=[sp.identity(n)])
+    with pytest.raises(ValueError, match='one \\['):
+        product_manifold_filter(pair['perm'], d_s, d_r, sigmas=[0.1],
+                                ref_kernels=[sp.identity(n - 1)])
     with pytest.raises(TypeError, match='SpectralBasis'):
         spectral_product_manifold_filter(pair['perm'], pair['b_shape'].evecs, pair['b_ref'])
     with pytest.raises(ValueError, match='times'):

@@ -138,7 +138,8 @@ def gaussian_kernel(distances: np.ndarray, sigma: float, cutoff: float = 3.0,
 def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np.ndarray,
                             shape_mass: Optional[np.ndarray] = None,
                             sigmas: Optional[Sequence[float]] = None, candidates: int = 128,
-                            block: int = 1024, return_history: bool = False):
+                            block: int = 1024, return_history: bool = False,
+                            ref_kernels: Optional[Sequence[sp.spmatrix]] = None):
     r"""Refine a shape-to-reference vertex map with the product manifold
     filter, Gaussian kernels of geodesic distance.
 
@@ -158,6 +159,10 @@ def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np
             assignment. (default: :obj:`128`)
         block (int, optional): rows processed at once. (default: :obj:`1024`)
         return_history (bool, optional): also return the map after every step.
+        ref_kernels (sequence of sparse matrices, optional): the reference's
+            kernels ``gaussian_kernel(ref_distances, sigma)``, one per width of
+            ``sigmas`` (which must then be given), computed once and reused when
+            many shapes are matched to one reference. (default: built here)
 
     Returns:
         ``[N_S]`` int64 map (and the list of maps after each step).  Every step
@@ -167,7 +172,8 @@ def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np
 
     Raises:
         ValueError: mismatched sizes, indices out of range, ``N_S > N_R``,
-            non-positive widths.
+            non-positive widths, ``ref_kernels`` without ``sigmas`` or not
+            one ``[N_R, N_R]`` kernel per width.
     """
     n_s, n_r = shape_distances.shape[0], ref_distances.shape[0]
     if shape_distances.shape != (n_s, n_s) or ref_distances.shape != (n_r, n_r):
@@ -179,19 +185,28 @@ def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np
     mass = np.ones(n_s) if shape_mass is None else np.asarray(shape_mass, np.float64).ravel()
     if mass.shape != (n_s,) or np.any(~np.isfinite(mass)) or np.any(mass < 0):
         raise ValueError(f'shape_mass must be [{n_s}] finite and non-negative')
+    if ref_kernels is not None and sigmas is None:
+        raise ValueError('ref_kernels needs the sigmas they were built with')
     if sigmas is None:
         h = nearest_spacing(ref_distances, block)
         sigmas = (3.0 * h, 2.0 * h, 1.0 * h)
     sigmas = np.asarray(sigmas, dtype=np.float64).ravel()
     if np.any(~np.isfinite(sigmas)) or np.any(sigmas <= 0):
         raise ValueError(f'sigmas must be positive and finite, got {sigmas.tolist()}')
+    if ref_kernels is not None:
+        ref_kernels = list(ref_kernels)
+        if len(ref_kernels) != len(sigmas) or any(
+                getattr(k, 'shape', None) != (n_r, n_r) for k in ref_kernels):
+            raise ValueError(f'ref_kernels must hold one [{n_r}, {n_r}] sparse kernel per '
+                             f'sigma ({len(sigmas)}), got {len(ref_kernels)}')
 
     history: List[np.ndarray] = []
-    for sigma in sigmas:
+    for step, sigma in enumerate(sigmas):
         if n_s == 0:
             break
         k_s = gaussian_kernel(shape_distances, sigma, block=block)
-        k_r = gaussian_kernel(ref_distances, sigma, block=block)
+        k_r = (gaussian_kernel(ref_distances, sigma, block=block) if ref_kernels is None
+               else sp.csr_matrix(ref_kernels[step]))
         score = (k_s @ sp.diags(mass)) @ k_r[pred]  # K_R symmetric: (Pi K_R^T) = K_R[pred]
         refined = _match(_sparse_top(score, candidates))
         pred = pred if refined is None else refined
