@@ -27,6 +27,18 @@ def cotangent_laplacian(pos, face):
     return S
 
 
+def isotropic_albo(pos, face, masses):
+    """The alpha = 0 operator, dense: the cotangent stiffness normalised by its
+    diagonal, ``N = D^-1/2 S D^-1/2``, similarity-scaled by the vertex masses
+    and mapped to [-1, 1] by its largest eigenvalue ``lam``; returns
+    ``(operator [N, N], lam)``."""
+    S = cotangent_laplacian(pos, face)
+    d = np.diag(S)
+    N = S / np.sqrt(np.outer(d, d))
+    lam = np.linalg.eigvalsh(N)[-1]
+    return (2 / lam) * N * np.sqrt(masses[None, :] / masses[:, None]) - np.eye(len(pos)), lam
+
+
 def chebyshev_dense(x, L, weight_0, weight):
     """``x W0 + sum_h sum_k T_k(L_h) x W[k-1, h]`` with dense tensors."""
     out = x @ weight_0

@@ -4,7 +4,7 @@ import torch
 from torch_geometric.data import Batch, Data
 
 from conftest import bumpy_sphere, random_rotation
-from dense import cotangent_laplacian, dense_operators
+from dense import dense_operators, isotropic_albo
 from torch_acs import ALBOTransform
 from torch_acs.geometry import albo_operators, principal_directions, vertex_masses
 from torch_acs.geometry import primitives
@@ -22,12 +22,7 @@ def angle_deg(u, v):
 def test_isotropic_equals_normalised_cotangent_laplacian():
     pos, face = bumpy_sphere(1)
     op = albo_operators(pos, face, alpha=0.0, num_angles=3)
-    S = cotangent_laplacian(pos, face)
-    a = vertex_masses(pos, face)
-    d = np.diag(S)
-    N = S / np.sqrt(np.outer(d, d))
-    lam = np.linalg.eigvalsh(N)[-1]
-    ref = (2 / lam) * N * np.sqrt(a[None, :] / a[:, None]) - np.eye(len(pos))
+    ref, lam = isotropic_albo(pos, face, vertex_masses(pos, face))
     dense = dense_operators(op.index, op.weight, len(pos))
     for h in range(3):
         np.testing.assert_allclose(dense[h], ref, atol=1e-12)

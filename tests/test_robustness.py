@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from torch_geometric.data import Batch, Data
 
 from conftest import bumpy_sphere as bumpy, random_rotation
-from dense import cotangent_laplacian, dense_operators
+from dense import cotangent_laplacian, dense_operators, isotropic_albo
 from torch_acs import ACSChebConv, ALBOTransform
 from torch_acs.geometry import albo_operators, mesh_edges, primitives, signed_dihedral_angles
 from torch_acs.geometry import principal_directions, vertex_masses
@@ -315,14 +315,10 @@ def test_boundary_is_natural_neumann_fem():
     pos, face = primitives.icosphere(2)
     pos, face = compact(pos, face[pos[face].mean(1)[:, 2] > -0.2])
     op = albo_operators(pos, face, alpha=0.0, num_angles=1)
-    S = cotangent_laplacian(pos, face)
-    a = vertex_masses(pos, face)
-    d = np.diag(S)
-    N = S / np.sqrt(np.outer(d, d))
-    lam = np.linalg.eigvalsh(N)[-1]
-    ref = (2 / lam) * N * np.sqrt(a[None, :] / a[:, None]) - np.eye(len(pos))
+    ref, lam = isotropic_albo(pos, face, vertex_masses(pos, face))
     np.testing.assert_allclose(dense_operators(op.index, op.weight, len(pos))[0], ref, atol=1e-10)
-    np.testing.assert_allclose(S @ np.ones(len(pos)), 0, atol=1e-10)  # constants: no flux
+    constants = cotangent_laplacian(pos, face) @ np.ones(len(pos))
+    np.testing.assert_allclose(constants, 0, atol=1e-10)  # constants: no flux
 
 
 # ---------------------------------------------------------- non-manifold, duplicates

@@ -39,13 +39,19 @@ def curvature_tensors(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
     interior edges (isolated ones, or those only on boundary / non-manifold
     edges) start from a zero tensor.
     """
+    pos, face, lower = _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern)
+    return lower[:, [0, 1, 3, 1, 2, 4, 3, 4, 5]].reshape(len(pos), 3, 3)
+
+
+def _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern):
+    """``(pos, face, lower)``: the mesh as used (checked, rescaled and cleaned
+    when ``validate``) and its tensors' lower triangles ``[N, 6]``."""
     if validate:
         pos, face = check_mesh(pos, face)
         pos = normalize_scale(pos)
         clean = clean_mesh(pos, face)
         face, topology, pattern = clean.face, clean.topology, None
-    lower = _tensor_lower(pos, face, smoothing, topology, pattern)
-    return lower[:, [0, 1, 3, 1, 2, 4, 3, 4, 5]].reshape(len(pos), 3, 3)
+    return pos, face, _tensor_lower(pos, face, smoothing, topology, pattern)
 
 
 def _tensor_lower(pos, face, smoothing, topology, pattern) -> np.ndarray:
@@ -119,12 +125,7 @@ def principal_directions(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
     """
     if directions not in DIRECTIONS:
         raise ValueError(f"directions must be one of {DIRECTIONS}, got {directions!r}")
-    if validate:
-        pos, face = check_mesh(pos, face)
-        pos = normalize_scale(pos)
-        clean = clean_mesh(pos, face)
-        face, topology, pattern = clean.face, clean.topology, None
-    lower = _tensor_lower(pos, face, smoothing, topology, pattern)
+    pos, face, lower = _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern)
     evals, evecs = sym3_eigh_lower(lower)  # ascending, as np.linalg.eigh
     order = np.argsort(np.abs(evals), axis=1)  # ascending magnitude
     take = lambda k: np.take_along_axis(evecs, order[:, None, k:k + 1], axis=2)[:, :, 0]
