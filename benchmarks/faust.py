@@ -68,7 +68,7 @@ CHECKPOINT_FORMAT = "torch_acs-correspondence-checkpoint/1"
 #: where or how fast it runs, not what it computes (``epochs`` may grow).
 RUNTIME_KEYS = frozenset({"out", "resume", "overwrite", "threads", "device", "progress",
                           "stop_after", "epochs", "root", "cache", "geodesic_cache", "reprocess",
-                          "curve_every", "eval_every"})
+                          "curve_every", "eval_every", "time_budget"})
 
 #: Defaults of model-specific options left unset on the command line.
 MODEL_DEFAULTS = {"spline": {"kernel_size": 5}, "gmm": {"kernel_size": 10}}
@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also compute the full curve every N epochs (0: only at the end)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="stop after N epochs in this invocation (resume later)")
+    p.add_argument("--time-budget", type=float, default=None,
+                   help="stop (resumably) before an epoch that would end more than this "
+                        "many seconds after this invocation started training, judged by "
+                        "its slowest epoch so far")
     p.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bars")
     return p
@@ -563,12 +567,20 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         return res
 
     invocation_epochs = 0
+    invocation_start, slowest_epoch = time.perf_counter(), 0.0
     last_pred = None
     progress = cfg["progress"]
     while epoch_done < cfg["epochs"]:
+        stop = None
         if cfg["stop_after"] is not None and invocation_epochs >= cfg["stop_after"]:
-            log(f"stopping after {invocation_epochs} epoch(s) as asked (--stop-after); "
-                f"continue with --resume")
+            stop = f"after {invocation_epochs} epoch(s) as asked (--stop-after)"
+        budget = cfg.get("time_budget")
+        spent = time.perf_counter() - invocation_start
+        if budget is not None and invocation_epochs and spent + slowest_epoch > budget:
+            stop = (f"after {invocation_epochs} epoch(s): {spent:.0f} s spent, another epoch "
+                    f"(up to {slowest_epoch:.0f} s) would pass --time-budget {budget:g} s")
+        if stop is not None:
+            log(f"stopping {stop}; continue with --resume")
             write_json(result_path, result(False))
             return result(False)
         epoch = epoch_done + 1
@@ -593,6 +605,7 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         epoch_done = epoch
         invocation_epochs += 1
         elapsed += time.perf_counter() - t0
+        slowest_epoch = max(slowest_epoch, time.perf_counter() - t0)
         _save_checkpoint(ckpt_path, {
             "format": CHECKPOINT_FORMAT, "config": cfg, "epoch": epoch_done,
             "model": model.state_dict(), "optimizer": opt.state_dict(),

@@ -166,6 +166,17 @@ def test_stop_and_resume_equals_uninterrupted(reference_run, tmp_path):
     _assert_same_run(full, tmp_path / "run")
 
 
+def test_time_budget_stops_resumably(reference_run, tmp_path):
+    full, _ = reference_run
+    # a budget shorter than any epoch: one epoch runs, then the run stops resumably
+    stopped = _run(tmp_path, "run", "--time-budget", "1e-6")
+    assert stopped["complete"] is False and stopped["epochs"] == 1
+    assert "--time-budget" in (tmp_path / "run" / "train.log").read_text()
+    resumed = _run(tmp_path, "run", "--resume", "--time-budget", "1e6")
+    assert resumed["complete"] and resumed["epochs"] == 2
+    _assert_same_run(full, tmp_path / "run")
+
+
 def test_crash_mid_epoch_then_resume(reference_run, tmp_path, monkeypatch):
     full, _ = reference_run
     calls = {"n": 0}
