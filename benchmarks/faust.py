@@ -49,6 +49,7 @@ import subprocess
 import sys
 import time
 import warnings
+from collections import Counter
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -87,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Adam learning rate (default: 0.01 for spline, 1e-3 otherwise)")
     p.add_argument("--lr-decay-epoch", type=int, default=None,
                    help="first epoch (1-based) with the decayed rate; 0 disables "
-                        "(default: round(0.6 * epochs) + 1)")
+                        "(default: round(0.6 * epochs) + 1); may change on --resume while "
+                        "neither the old nor the new value has decayed an epoch done or next")
     p.add_argument("--lr-gamma", type=float, default=0.1)
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--seed", type=int, default=0)
@@ -366,13 +368,23 @@ def make_model(cfg: Dict[str, Any], num_classes: int) -> torch.nn.Module:
     return build_model(cfg["model"], num_classes, in_channels, **model_options(cfg))
 
 
-def make_optimiser(cfg, model):
-    opt = torch.optim.Adam(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+def _milestones(cfg) -> List[int]:
     # MultiStepLR milestones count completed epochs: epoch e (1-based) runs
     # after e - 1 scheduler steps, so decaying from epoch D needs milestone D - 1.
-    milestones = [cfg["lr_decay_epoch"] - 1] if cfg["lr_decay_epoch"] and cfg["lr_decay_epoch"] > 1 \
-        else []
-    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=cfg["lr_gamma"])
+    decay = cfg["lr_decay_epoch"]
+    return [decay - 1] if decay and decay > 1 else []
+
+
+def _decay_ahead(decay_epoch, epochs_done: int) -> bool:
+    """Whether a decay from ``decay_epoch`` (0: never) leaves every epoch done so
+    far and the next one at the undecayed rate."""
+    return not decay_epoch or decay_epoch > epochs_done + 1
+
+
+def make_optimiser(cfg, model):
+    opt = torch.optim.Adam(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(cfg),
+                                                 gamma=cfg["lr_gamma"])
     if cfg["lr_decay_epoch"] == 1:  # decayed from the start
         for group in opt.param_groups:
             group["lr"] *= cfg["lr_gamma"]
@@ -479,6 +491,14 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         stored = dict(stored, flush_denormal=stored.get("flush_denormal", "off"))
         if cfg["flush_denormal"] is None:
             cfg["flush_denormal"] = stored["flush_denormal"]
+        # The decay epoch may move while no epoch done or next has been decayed
+        # under either schedule: the run is then the one started with the new value.
+        moved_decay = None
+        if (cfg["lr_decay_epoch"] != stored["lr_decay_epoch"]
+                and _decay_ahead(stored["lr_decay_epoch"], checkpoint["epoch"])
+                and _decay_ahead(cfg["lr_decay_epoch"], checkpoint["epoch"])):
+            moved_decay = (stored["lr_decay_epoch"], cfg["lr_decay_epoch"])
+            stored = dict(stored, lr_decay_epoch=cfg["lr_decay_epoch"])
         diff = {k: (stored.get(k), v) for k, v in _identity(cfg).items() if stored.get(k) != v}
         if diff:
             raise SystemExit(f"--resume with a different configuration than {ckpt_path}: "
@@ -512,12 +532,16 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         model.load_state_dict(checkpoint["model"])
         opt.load_state_dict(checkpoint["optimizer"])
         sched.load_state_dict(checkpoint["scheduler"])
+        sched.milestones = Counter(_milestones(cfg))  # the state holds the stored ones
         set_rng_state(checkpoint["rng"])
         history, epoch_done = checkpoint["history"], checkpoint["epoch"]
         elapsed = checkpoint["elapsed_s"]
         started_at = checkpoint["started_at"]
         commands = checkpoint["commands"] + commands
         log(f"resumed from epoch {epoch_done} ({elapsed:.1f} s trained so far)")
+        if moved_decay is not None:
+            log(f"lr decay moved from epoch {moved_decay[0] or 'never'} to "
+                f"{moved_decay[1] or 'never'} (no epoch had been decayed)")
     else:
         started_at = _dt.datetime.now().isoformat(timespec="seconds")
     log(f"{num_params:,} parameters; lr {cfg['lr']:g}, decay x{cfg['lr_gamma']:g} from epoch "

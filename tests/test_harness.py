@@ -177,6 +177,23 @@ def test_time_budget_stops_resumably(reference_run, tmp_path):
     _assert_same_run(full, tmp_path / "run")
 
 
+def test_decay_epoch_moves_on_resume_only_before_any_decay(tmp_path):
+    # moved before any decay: the same run as one started with the new schedule
+    planned = _run(tmp_path, "planned", "--lr-decay-epoch", "3", epochs=3)
+    assert [h["lr"] for h in planned["history"]] == pytest.approx([1e-3, 1e-3, 1e-4])
+    _run(tmp_path, "moved", "--lr-decay-epoch", "0", "--stop-after", "1", epochs=3)
+    moved = _run(tmp_path, "moved", "--resume", "--lr-decay-epoch", "3", epochs=3)
+    assert moved["config"]["lr_decay_epoch"] == 3
+    assert "lr decay moved from epoch never to 3" in (tmp_path / "moved" / "train.log").read_text()
+    _assert_same_run(tmp_path / "planned", tmp_path / "moved")
+    # once an epoch done (or the next one) is decayed under either value, it is fixed
+    _run(tmp_path, "late", "--lr-decay-epoch", "2", "--stop-after", "1", epochs=3)
+    with pytest.raises(SystemExit, match="lr_decay_epoch"):
+        _run(tmp_path, "late", "--resume", "--lr-decay-epoch", "3", epochs=3)
+    with pytest.raises(SystemExit, match="lr_decay_epoch"):
+        _run(tmp_path, "moved", "--resume", "--lr-decay-epoch", "2", epochs=4)
+
+
 def test_crash_mid_epoch_then_resume(reference_run, tmp_path, monkeypatch):
     full, _ = reference_run
     calls = {"n": 0}
