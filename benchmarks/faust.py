@@ -28,7 +28,10 @@ Outputs in ``--out``:
   scheduler, RNG states, epoch, history, elapsed time, config.  ``--resume``
   continues from it.  Each epoch's randomness (shuffle, dropout) is seeded from
   ``(seed, epoch)``, so a run stopped or killed at any point and resumed gives
-  the same numbers as an uninterrupted one (bit for bit on CPU).
+  the same numbers as an uninterrupted one (bit for bit on CPU).  A resume may
+  change how the run executes (threads, device, ``--time-budget``, ...) and
+  lengthen it (``--epochs``, and ``--lr-decay-epoch`` while no epoch done or
+  next has been decayed); anything else that changes what is computed is refused.
 * ``result.json`` -- config, command, history, Princeton curve, accuracies,
   wall time, machine and versions; rewritten every epoch with
   ``"complete": false`` until the run finishes.
