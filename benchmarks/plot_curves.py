@@ -77,9 +77,9 @@ def label(res: dict, with_dataset: bool = False) -> str:
     acc0, acc1 = res.get("acc_0"), res.get("acc_0.01")
     parts = [f"{name} ({res.get('epochs', '?')} ep)"]
     if acc0 is not None:
-        parts.append(f"@0 {100 * acc0:.1f}%")
+        parts.append(f"@0 {100 * acc0:.2f}%")
     if acc1 is not None:
-        parts.append(f"@0.01 {100 * acc1:.1f}%")
+        parts.append(f"@0.01 {100 * acc1:.2f}%")
     return ", ".join(parts)
 
 
@@ -93,13 +93,14 @@ def plot_curves(results: Sequence[dict], out: str, title: Optional[str] = None) 
     drawn = 0
     normalise = set()
     several = len({res.get("dataset") for res in results if res.get("princeton")}) > 1
+    colours = plt.get_cmap("tab20" if len(results) > 10 else "tab10").colors
     for res in results:
         curve = res.get("princeton")
         if not curve:
             print(f"skipping {res['_path']}: no Princeton curve (run incomplete?)", file=sys.stderr)
             continue
         ax.plot(curve["thresholds"], [100 * c for c in curve["curve"]], label=label(res, several),
-                linewidth=1.6)
+                linewidth=1.6, color=colours[drawn % len(colours)])
         normalise.add(curve.get("normalise", "sqrt_area"))
         drawn += 1
     unit = " / ".join(sorted(normalise)) or "sqrt_area"

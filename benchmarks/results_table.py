@@ -4,7 +4,7 @@
 
 One row per result JSON: model, dataset, acc@0, acc@0.01, epochs, train wall
 time and time per epoch, parameters, machine (CPU model / GPU, threads), torch
-version, and the exact command that produced it.  Rows are sorted by
+version, and the exact commands that produced it (the first and every resume).  Rows are sorted by
 dataset, then acc@0 (best first).  Runs stopped before their last epoch are
 marked ``(incomplete)``.
 """
@@ -56,7 +56,17 @@ def row(res: dict) -> List[str]:
             str(res.get("epochs", "?")), _duration(res.get("wall_time_s")),
             "–" if res.get("time_per_epoch_s") is None else f"{res['time_per_epoch_s']:.1f}",
             f"{res['num_parameters'] / 1e6:.2f} M" if res.get("num_parameters") else "–",
-            _machine(machine), machine.get("torch", "–"), f"`{res.get('command', '?')}`"]
+            _machine(machine), machine.get("torch", "–"), _commands(res)]
+
+
+def _commands(res: dict) -> str:
+    """The starting command, then each ``--resume`` that followed (a resume may
+    lengthen the run or move its lr decay, so the first alone can mislead)."""
+    commands = res.get("commands") or [res.get("command", "?")]
+    text = f"`{commands[0]}`"
+    if len(commands) > 1:
+        text += "; resumed as " + ", ".join(f"`{c}`" for c in commands[1:])
+    return text
 
 
 def results_table(results: Sequence[dict]) -> str:

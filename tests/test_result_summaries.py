@@ -41,6 +41,16 @@ def test_results_table_marks_incomplete_runs():
     assert "90.00 %" in lines[2]
 
 
+def test_results_table_lists_every_resume():
+    run = _result(0, [0.9])
+    run["commands"] = ["python -m benchmarks.faust --epochs 50 --lr-decay-epoch 43",
+                       "python -m benchmarks.faust --epochs 60 --lr-decay-epoch 52 --resume"]
+    line = results_table([run]).strip().splitlines()[2]
+    assert line.endswith("`python -m benchmarks.faust --epochs 50 --lr-decay-epoch 43`; resumed as "
+                         "`python -m benchmarks.faust --epochs 60 --lr-decay-epoch 52 --resume` |")
+    assert "resumed" not in results_table([_result(0, [0.9])])
+
+
 def test_refinement_report_plots_as_its_own_curve(tmp_path):
     import json
 
