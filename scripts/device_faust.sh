@@ -12,7 +12,8 @@
 #            result.json, predictions.npz and train.log into $OUT/<run name>/
 #
 # Settings (environment): MODEL=acscnn, EPOCHS=100, DECAY=0 (first epoch of the
-# lr x0.1 decay; 0 = constant lr, as the released ACSCNN script), SEED=0,
+# lr x0.1 decay; 0 = constant lr, as the released ACSCNN script; for PyG's
+# SplineCNN example use MODEL=spline DECAY=61), SEED=0,
 # DEVICE=cuda, BUDGET=420 (seconds), PY=python3, EXTRA (more benchmarks.faust
 # arguments), FAUST (source of `stage`, default $TORCH_ACS_FAUST or
 # ../shared/data/MPI-FAUST).
