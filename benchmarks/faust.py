@@ -601,7 +601,7 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         stop = None
         if cfg["stop_after"] is not None and invocation_epochs >= cfg["stop_after"]:
             stop = f"after {invocation_epochs} epoch(s) as asked (--stop-after)"
-        budget = cfg.get("time_budget")
+        budget = cfg["time_budget"]
         spent = time.perf_counter() - invocation_start
         if budget is not None and invocation_epochs and spent + slowest_epoch > budget:
             stop = (f"after {invocation_epochs} epoch(s): {spent:.0f} s spent, another epoch "
@@ -631,8 +631,9 @@ def _run(argv: Optional[Sequence[str]] = None) -> Dict[str, Any]:
         history.append(entry)
         epoch_done = epoch
         invocation_epochs += 1
-        elapsed += time.perf_counter() - t0
-        slowest_epoch = max(slowest_epoch, time.perf_counter() - t0)
+        epoch_s = time.perf_counter() - t0
+        elapsed += epoch_s
+        slowest_epoch = max(slowest_epoch, epoch_s)
         _save_checkpoint(ckpt_path, {
             "format": CHECKPOINT_FORMAT, "config": cfg, "epoch": epoch_done,
             "model": model.state_dict(), "optimizer": opt.state_dict(),

@@ -9,8 +9,8 @@ from the predictions file and refines every shape's map with
 * ``pmf``: :func:`torch_acs.refine.product_manifold_filter`, Gaussian kernels
   of geodesic distance (the shape's all-pairs heat-method geodesics are
   computed for it, ~10 s per FAUST shape on one core; the reference's come
-  from the geodesic cache, its kernels built once for all shapes), widths ``--sigmas`` times the reference's median
-  vertex spacing;
+  from the geodesic cache, its kernels built once for all shapes), widths
+  ``--sigmas`` times the reference's median vertex spacing;
 * ``spectral-pmf``: :func:`torch_acs.refine.spectral_product_manifold_filter`
   (heat kernels in ``--k-end`` eigenfunctions);
 * ``zoomout``: :func:`torch_acs.refine.zoomout` (``--k-start`` .. ``--k-end``),

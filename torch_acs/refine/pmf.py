@@ -199,6 +199,7 @@ def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np
                 getattr(k, 'shape', None) != (n_r, n_r) for k in ref_kernels):
             raise ValueError(f'ref_kernels must hold one [{n_r}, {n_r}] sparse kernel per '
                              f'sigma ({len(sigmas)}), got {len(ref_kernels)}')
+        ref_kernels = [sp.csr_matrix(k) for k in ref_kernels]  # once, not per step
 
     history: List[np.ndarray] = []
     for step, sigma in enumerate(sigmas):
@@ -206,7 +207,7 @@ def product_manifold_filter(pred, shape_distances: np.ndarray, ref_distances: np
             break
         k_s = gaussian_kernel(shape_distances, sigma, block=block)
         k_r = (gaussian_kernel(ref_distances, sigma, block=block) if ref_kernels is None
-               else sp.csr_matrix(ref_kernels[step]))
+               else ref_kernels[step])
         score = (k_s @ sp.diags(mass)) @ k_r[pred]  # K_R symmetric: (Pi K_R^T) = K_R[pred]
         refined = _match(_sparse_top(score, candidates))
         pred = pred if refined is None else refined
