@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.report import write_json
-from torch_acs.datasets.cache import atomic_write
+from torch_acs.utils.files import atomic_write
 from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.geometry.mesh import vertex_masses

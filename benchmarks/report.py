@@ -24,7 +24,7 @@ def _json_default(obj):
 def write_json(path: Path, obj: Any) -> None:
     """``obj`` as indented JSON (numpy scalars/arrays and paths converted), written
     atomically with :func:`torch_acs.datasets.cache.atomic_write`."""
-    from torch_acs.datasets.cache import atomic_write
+    from torch_acs.utils.files import atomic_write
 
     text = json.dumps(obj, indent=1, default=_json_default).encode()
     atomic_write(Path(path), lambda f: f.write(text + b"\n"))

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from torch_geometric.loader import DataLoader
 from torch_geometric.transforms import BaseTransform
 
-import torch_acs.datasets.cache as cache
+import torch_acs.utils.files as files
 from torch_acs.datasets import (FAUST, CorruptCacheWarning, FAUSTNotFoundError, default_faust_root,
                                 fingerprint, load_faust_mesh)
 from torch_acs.datasets.synthetic import (CREATURE_LIMBS, Limb, SyntheticCorrespondence, articulate,
@@ -193,10 +193,10 @@ def test_interrupted_cache_write_leaves_nothing(tmp_path, monkeypatch):
         stream.write(b'partial')
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cache.torch, 'save', interrupted_save)
+    monkeypatch.setattr(files.torch, 'save', interrupted_save)
     target = tmp_path / 'sub' / 'train_x.pt'
     with pytest.raises(KeyboardInterrupt):
-        cache.atomic_save({'a': 1}, target)
+        files.atomic_save({'a': 1}, target)
     assert list(target.parent.iterdir()) == []
 
 

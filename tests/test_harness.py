@@ -14,7 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch_geometric.data import Batch
 
-from torch_acs.models.baselines import MODEL_NAMES, build_model, shared_pre_transform
+from torch_acs.models.baselines import MODEL_NAMES, build_model
+from torch_acs.transforms import shared_pre_transform
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # `benchmarks` is a top-level folder, not an installed package

@@ -12,9 +12,8 @@ import numpy as np
 import torch
 from torch_geometric.data import Data, InMemoryDataset
 
-from torch_acs.datasets.cache import (default_cache_root, fingerprint, is_writable_location,
-                                      key_digest, load_collated, prepare_examples,
-                                      save_collated)
+from torch_acs.datasets.cache import load_collated, prepare_examples, save_collated
+from torch_acs.utils.files import default_cache_root, fingerprint, is_writable_location, key_digest
 from torch_acs.io.ply import read_ply
 
 PathLike = Union[str, os.PathLike]
@@ -179,7 +178,7 @@ class FAUST(InMemoryDataset):
 
     Processed cache: one file per split and pre-processing, named
     ``{split}_{digest}.pt`` in :obj:`processed_dir`, where the digest covers
-    the source location, the split, and :func:`~torch_acs.datasets.cache.fingerprint`
+    the source location, the split, and :func:`~torch_acs.utils.files.fingerprint`
     of :obj:`pre_transform` and :obj:`pre_filter` (their class *and
     attributes*).  A different pre-processing therefore always re-processes
     (PyG's default only warns) and never reuses another's cache; earlier

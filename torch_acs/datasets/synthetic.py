@@ -29,8 +29,8 @@ import torch
 from scipy.spatial import ConvexHull
 from torch_geometric.data import Data, InMemoryDataset
 
-from torch_acs.datasets.cache import (fingerprint, key_digest, load_collated, prepare_examples,
-                                      save_collated)
+from torch_acs.datasets.cache import load_collated, prepare_examples, save_collated
+from torch_acs.utils.files import fingerprint, key_digest
 
 PathLike = Union[str, os.PathLike]
 

@@ -176,7 +176,7 @@ class GeodesicDistances:
             return None
 
     def _write_cache(self, matrix: np.ndarray) -> None:
-        from ..datasets.cache import atomic_write
+        from ..utils.files import atomic_write
 
         atomic_write(self.cache_path, lambda stream: np.save(stream, matrix, allow_pickle=False))
 

@@ -9,20 +9,10 @@ to unnormalised class scores ``[num_nodes, num_classes]``; train with
 :func:`torch.nn.functional.cross_entropy` (the same as PyG's example's
 ``log_softmax`` + ``nll_loss``).
 
-**One dataset for all models.**  :func:`shared_pre_transform` computes, once
-per mesh, everything any of them reads::
-
-    Compose([ALBOTransform(alpha, num_angles, ...),   # albo_index [2, E'], albo_weight [E', H]
-             FaceToEdge(remove_faces=False),          # edge_index [2, E] (both directions)
-             Cartesian(cat=False),                    # edge_attr [E, 3] in [0, 1]
-             Constant(1)])                            # x = ones [N, 1]
-
-ALBOTransform must see ``face`` (hence ``remove_faces=False``); Cartesian
-needs ``edge_index``.  ACSCNN reads ``x, albo_index, albo_weight``; GCN,
-ChebNet and FeaStNet read ``x, edge_index``; SplineCNN and MoNet read ``x,
-edge_index, edge_attr`` (Cartesian pseudo-coordinates
-:math:`(p_j - p_i) / (2 \max |p_j - p_i|) + 1/2`, normalised per shape as in
-PyG's ``T.Cartesian()``).
+**One dataset for all models.**
+:func:`torch_acs.transforms.shared_pre_transform` computes, once per mesh,
+everything any of them reads (``albo_*`` for ACSCNN, ``edge_index`` for GCN,
+ChebNet and FeaStNet, ``edge_attr`` pseudo-coordinates for SplineCNN and MoNet).
 
 **Shared backbone.**  All baselines are
 :class:`MeshConvNet`: ``num_layers`` graph convolutions, each followed by ELU,
@@ -47,16 +37,14 @@ the epochs (the example trains 100 epochs and drops the rate at epoch 61).
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, Optional, Sequence
+from typing import Callable, Dict, Sequence
 
 import torch.nn.functional as F
-import torch_geometric.transforms as T
 from torch import Tensor, nn
 
 from ..nn.spline_conv import make_spline_conv
-from ..transforms import ALBOTransform
 
-__all__ = ["MODEL_NAMES", "MODEL_OPTIONS", "build_model", "shared_pre_transform", "default_lr",
+__all__ = ["MODEL_NAMES", "MODEL_OPTIONS", "build_model", "default_lr",
            "MeshConvNet", "ACSCNNNet", "count_parameters"]
 
 MODEL_NAMES = ("acscnn", "gcn", "cheb", "spline", "feast", "gmm")
@@ -72,20 +60,6 @@ MODEL_OPTIONS: Dict[str, Sequence[str]] = {
     "gmm": ("kernel_size",),
 }
 _COMMON = ("hidden", "num_layers", "head_hidden", "dropout")
-
-
-def shared_pre_transform(alpha: float = 10.0, num_angles: int = 8, curvature_smoothing: int = 10,
-                         directions: str = "robust", cache_dir: Optional[str] = None) -> T.Compose:
-    """The single pre-transform that serves every model of :func:`build_model`
-    (see the module docstring).  ALBO arguments as
-    :class:`~torch_acs.transforms.ALBOTransform`."""
-    return T.Compose([
-        ALBOTransform(alpha=alpha, num_angles=num_angles, curvature_smoothing=curvature_smoothing,
-                      directions=directions, cache_dir=cache_dir),
-        T.FaceToEdge(remove_faces=False),
-        T.Cartesian(cat=False),
-        T.Constant(1.0),
-    ])
 
 
 def default_lr(name: str) -> float:

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -12,6 +12,7 @@ from torch_geometric.transforms import BaseTransform
 
 from ..geometry.albo import albo_operators
 from ..geometry.curvature import DIRECTIONS
+from ..utils.files import atomic_write
 
 
 class ALBOTransform(BaseTransform):
@@ -148,11 +149,7 @@ class ALBOTransform(BaseTransform):
             with np.load(path) as cached:
                 return cached["index"], cached["weight"]
         index, weight = self._compute(pos, face)
-        os.makedirs(self.cache_dir, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.cache_dir, suffix=".npz.tmp")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, index=index, weight=weight)
-        os.replace(tmp, path)
+        atomic_write(Path(path), lambda f: np.savez(f, index=index, weight=weight))
         return index, weight
 
     def __repr__(self) -> str:

@@ -1,0 +1,121 @@
+"""File helpers shared by every writer of the package and its benchmarks: the
+cache location, stable keys that describe a (pre-)transform, atomic writes."""
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import tempfile
+import types
+from pathlib import Path
+from typing import Any, BinaryIO, Callable
+
+import numpy as np
+import torch
+
+__all__ = ['default_cache_root', 'is_writable_location', 'fingerprint', 'key_digest',
+           'atomic_write', 'atomic_save']
+
+
+def default_cache_root() -> Path:
+    """``$TORCH_ACS_CACHE``, else ``$XDG_CACHE_HOME/torch_acs``, else
+    ``~/.cache/torch_acs``."""
+    if os.environ.get('TORCH_ACS_CACHE'):
+        return Path(os.environ['TORCH_ACS_CACHE']).expanduser()
+    xdg = os.environ.get('XDG_CACHE_HOME')
+    base = Path(xdg).expanduser() if xdg else Path.home() / '.cache'
+    return base / 'torch_acs'
+
+
+def is_writable_location(path: Path) -> bool:
+    """Whether ``path`` is a writable folder, or could be created under its
+    nearest existing ancestor.
+
+    A folder whose permission bits grant no write access counts as read-only
+    even for the super-user (who could write there anyway): shared data
+    folders are often protected only that way.
+    """
+    path = Path(path).absolute()
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                return False
+            any_write_bit = candidate.stat().st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH)
+            return bool(any_write_bit) and os.access(candidate, os.W_OK | os.X_OK)
+    return False
+
+
+def fingerprint(obj: Any, _depth: int = 0) -> str:
+    """A stable text description of a (pre-)transform or filter.
+
+    Unlike ``repr`` (which for :class:`BaseTransform` shows only the class name
+    unless the class overrides it, and for plain objects contains a memory
+    address), this includes the object's attributes, recursively, so changing
+    a transform's parameters changes its fingerprint.  Functions are described
+    by qualified name and byte code.  Changes to a transform's *source code*
+    that leave its attributes alone are not detected: pass
+    ``force_reload=True`` then.
+    """
+    if _depth > 8:
+        return f'<{type(obj).__qualname__}>'
+    deeper = _depth + 1
+    if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+        return repr(obj)
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        items = [fingerprint(x, deeper) for x in obj]
+        if isinstance(obj, (set, frozenset)):
+            items.sort()
+        return f'{type(obj).__name__}[{", ".join(items)}]'
+    if isinstance(obj, dict):
+        items = sorted(f'{fingerprint(k, deeper)}: {fingerprint(v, deeper)}'
+                       for k, v in obj.items())
+        return '{' + ', '.join(items) + '}'
+    if isinstance(obj, torch.Tensor):
+        obj = obj.detach().cpu().numpy()
+    if isinstance(obj, np.ndarray):
+        digest = hashlib.sha1(np.ascontiguousarray(obj).tobytes()).hexdigest()[:16]
+        return f'array({obj.dtype}, {list(obj.shape)}, {digest})'
+    if isinstance(obj, types.FunctionType):
+        code = obj.__code__
+        digest = hashlib.sha1(code.co_code + repr(code.co_consts).encode()).hexdigest()[:16]
+        closure = [fingerprint(c.cell_contents, deeper) for c in (obj.__closure__ or ())]
+        return f'{obj.__module__}.{obj.__qualname__}#{digest}{closure if closure else ""}'
+    if isinstance(obj, (types.BuiltinFunctionType, types.MethodType, type)):
+        return f'{getattr(obj, "__module__", "")}.{getattr(obj, "__qualname__", repr(obj))}'
+    name = f'{type(obj).__module__}.{type(obj).__qualname__}'
+    state = getattr(obj, '__dict__', None)
+    if state is None:
+        text = repr(obj)
+        return name if ' at 0x' in text else f'{name}:{text}'
+    return f'{name}({fingerprint(dict(state), deeper)})'
+
+
+def key_digest(key: str) -> str:
+    """Short hex digest used in cache file names."""
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """Call ``write(stream)`` on a temporary file beside ``path``, then rename it
+    over ``path``: an interrupted write never leaves a partial file there."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """``torch.save`` to ``path`` atomically (see :func:`atomic_write`)."""
+    atomic_write(path, lambda stream: torch.save(obj, stream))
