@@ -1,7 +1,7 @@
 """Score a run's checkpoint on the test shapes, whole or cut (partial shapes).
 
-    python -m benchmarks.evaluate runs/acscnn_full_s0
-    python -m benchmarks.evaluate runs/acscnn_full_s0 --partial 0.3 --seed 0
+    python -m benchmarks evaluate runs/acscnn_full_s0
+    python -m benchmarks evaluate runs/acscnn_full_s0 --partial 0.3 --seed 0
 
 Loads ``<run>/checkpoint.pt`` (any epoch: a run still training, or one stopped
 early), rebuilds the model from the configuration stored in it, predicts every
@@ -25,8 +25,10 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
-from benchmarks.faust import (_atomic_write, load_data, machine_info, make_model, predict,
-                              princeton, write_json)
+from torch_acs.experiment import (RunConfig, build_run_model, load_checkpoint, load_data,
+                                  machine_info, predict, princeton_summary, with_input)
+from torch_acs.experiment.data import pre_transform_for
+from torch_acs.utils.files import atomic_write, write_json
 
 
 def cut_with_plane(data: Data, fraction: float, rng: np.random.Generator) -> Data:
@@ -55,7 +57,8 @@ def cut_with_plane(data: Data, fraction: float, rng: np.random.Generator) -> Dat
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks evaluate",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("run", help="run folder holding checkpoint.pt")
     p.add_argument("--partial", type=float, default=0.0,
                    help="fraction of each test shape to cut away (0: whole shapes)")
@@ -69,59 +72,50 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
 
     run = Path(args.run)
-    ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=False)
-    cfg = dict(ckpt["config"])
-    cfg["progress"] = False
-    cfg["reprocess"] = False
+    ckpt = load_checkpoint(run / "checkpoint.pt")
+    cfg = RunConfig.from_dict(ckpt["config"])
+    cfg.progress, cfg.reprocess = False, False
     data = load_data(cfg)
-    model = make_model(cfg, data.num_classes)
+    model = build_run_model(cfg, data.num_classes)
     model.load_state_dict(ckpt["model"])
     device = torch.device(args.device)
     model.to(device)
 
     tests = data.test
     if args.partial > 0:
-        from torch_acs.models.baselines import shared_pre_transform
-        from benchmarks.faust import _with_input
-
-        pre = shared_pre_transform(alpha=cfg["alpha"], num_angles=cfg["num_angles"],
-                                   curvature_smoothing=cfg["curvature_smoothing"],
-                                   directions=cfg["directions"])
+        pre = pre_transform_for(cfg)
         rng = np.random.default_rng(args.seed)
-        tests = [_with_input(pre(cut_with_plane(d, args.partial, rng)), cfg["input"])
-                 for d in tests]
+        tests = [with_input(pre(cut_with_plane(d, args.partial, rng)), cfg.input) for d in tests]
 
     from torch_acs.metrics import GeodesicDistances
 
     geodesic = GeodesicDistances(data.reference.pos, data.reference.face,
-                                 cache_dir=cfg.get("geodesic_cache"), progress=False)
+                                 cache_dir=cfg.geodesic_cache, progress=False)
     t0 = time.perf_counter()
-    preds = [predict(model, [d], device)[0] for d in tests]
+    preds = predict(model, tests, device)
     pred = torch.cat(preds)
     target = torch.cat([d.y.cpu() for d in tests])
-    curve = princeton(pred.unsqueeze(0), target.unsqueeze(0), geodesic, cfg["normalise"])
+    labelled = target >= 0
+    curve = princeton_summary(pred[labelled], target[labelled], geodesic, cfg.normalise)
     tag = f"eval_epoch{ckpt['epoch']}" + (f"_partial{args.partial:g}" if args.partial else "")
     res = {
-        "run": str(run), "checkpoint_epoch": ckpt["epoch"], "epochs_planned": cfg["epochs"],
-        "model": cfg["model"], "partial_fraction": args.partial, "cut_seed": args.seed,
+        "run": str(run), "checkpoint_epoch": ckpt["epoch"], "epochs_planned": cfg.epochs,
+        "model": cfg.model, "partial_fraction": args.partial, "cut_seed": args.seed,
         "num_test_shapes": len(tests), "num_scored_vertices": int(target.numel()),
         "acc_0": curve["acc_0"], "acc_0.01": curve["acc_0.01"], "princeton": curve,
-        "per_shape_acc_0": [float((p_ == d.y.cpu()).double().mean()) for p_, d in zip(preds, tests)],
+        "per_shape_acc_0": [float((p_[d.y >= 0] == d.y.cpu()[d.y >= 0]).double().mean())
+                            for p_, d in zip(preds, tests)],
         "eval_s": time.perf_counter() - t0, "machine": machine_info(device),
-        "command": "python -m benchmarks.evaluate " + " ".join(argv or __import__("sys").argv[1:]),
+        "command": "python -m benchmarks evaluate " + " ".join(argv or []),
     }
     write_json(run / f"{tag}.json", res)
     sizes = [len(p_) for p_ in preds]
-    # whole shapes: [S, N] like benchmarks.faust's predictions.npz; cut shapes: flat + sizes
+    # whole shapes: [S, N] like the training run's predictions.npz; cut shapes: flat + sizes
     shape = (len(preds), sizes[0]) if len(set(sizes)) == 1 else (-1,)
-    _atomic_write(run / f"{tag}.npz", lambda f: np.savez_compressed(
+    atomic_write(run / f"{tag}.npz", lambda f: np.savez_compressed(
         f, pred=pred.numpy().astype(np.int32).reshape(shape),
         target=target.numpy().astype(np.int32).reshape(shape),
         sizes=np.array(sizes), names=np.array([str(d.name) for d in tests])))
     print(json.dumps({k: res[k] for k in ("checkpoint_epoch", "partial_fraction", "acc_0",
                                           "acc_0.01", "num_scored_vertices")}))
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

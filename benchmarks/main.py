@@ -1,16 +1,16 @@
 """The main job: one command, one complete correspondence experiment.
 
     bash scripts/main.sh                      # fresh machine: sets up .venv, then this
-    python -m benchmarks.main                 # FAUST if present, else the synthetic data
-    python -m benchmarks.main --dataset synthetic --epochs 30
-    python -m benchmarks.main --models acscnn,gcn,cheb --epochs 4
+    python -m benchmarks main                 # FAUST if present, else the synthetic data
+    python -m benchmarks main --dataset synthetic --epochs 30
+    python -m benchmarks main --models acscnn,gcn,cheb --epochs 4
 
 It trains ACSCNN in a reduced configuration (4 angles, K = 8, 4 layers of
 width 32, head 256, constant input, Adam 1e-3) and the baselines named in
 ``--models`` (default: GCN) with the same backbone size, the same data and the
 same number of epochs at a constant learning rate (no decay in so short a
-budget), using :mod:`benchmarks.faust` for every run (one
-sub-folder of ``--out`` each, with its checkpoint, ``result.json`` and
+budget), one :class:`torch_acs.experiment.RunConfig` and
+:func:`torch_acs.experiment.train` call per model (one sub-folder of ``--out`` each, with its checkpoint, ``result.json`` and
 predictions), then prints a table of the Princeton accuracies at r = 0 and
 r = 0.01 and writes it, with a plot of the curves, to ``--out``.
 
@@ -28,9 +28,10 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
-from benchmarks import faust as harness
+from torch_acs.experiment import RunConfig, train
+from torch_acs.models import MODELS
 
 DEFAULT_EPOCHS = {"faust": 3, "synthetic": 20}
 
@@ -44,7 +45,7 @@ QUICK_DATA = {"synthetic_vertices": 300, "synthetic_train": 4, "synthetic_test":
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.main",
+    p = argparse.ArgumentParser(prog="python -m benchmarks main",
                                 description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--dataset", choices=("auto", "faust", "synthetic"), default="auto",
@@ -86,37 +87,19 @@ def choose_dataset(args) -> str:
         return "synthetic"
 
 
-def run_argv(model: str, args, dataset: str, epochs: int, out: Path) -> List[str]:
-    """The :mod:`benchmarks.faust` command line of one model's run."""
+def run_config(model: str, args, dataset: str, epochs: int, out: Path) -> RunConfig:
+    """The :class:`RunConfig` of one model's run."""
     base = QUICK if args.quick else REDUCED
-    cfg = {k: (getattr(args, k) if getattr(args, k) is not None else v) for k, v in base.items()}
-    argv = ["--model", model, "--dataset", dataset, "--epochs", str(epochs),
-            "--seed", str(args.seed), "--out", str(out / model),
-            "--num-angles", str(cfg["num_angles"]), "--hidden", str(cfg["hidden"]),
-            "--layers", str(cfg["layers"]), "--head-hidden", str(cfg["head_hidden"]),
-            "--input", cfg["input"], "--lr", repr(cfg["lr"]), "--lr-decay-epoch", "0",
-            "--device", args.device]
-    if model in ("acscnn", "cheb"):
-        argv += ["--K", str(cfg["K"])]
-    if args.root and dataset == "faust":
-        argv += ["--root", args.root]
-    if args.threads:
-        argv += ["--threads", str(args.threads)]
-    if args.train_limit:
-        argv += ["--train-limit", str(args.train_limit)]
-    if args.test_limit:
-        argv += ["--test-limit", str(args.test_limit)]
-    if args.cache:
-        argv += ["--cache", args.cache]
-    if args.reprocess and model == args.first_model:
-        argv += ["--reprocess"]
+    arch = {k: (getattr(args, k) if getattr(args, k) is not None else v) for k, v in base.items()}
+    values = dict(model=model, dataset=dataset, epochs=epochs, seed=args.seed,
+                  out=str(out / model), lr_decay_epoch=0, device=args.device,
+                  root=args.root if dataset == "faust" else None, threads=args.threads,
+                  train_limit=args.train_limit, test_limit=args.test_limit, cache=args.cache,
+                  reprocess=bool(args.reprocess and model == args.first_model),
+                  progress=args.progress, **arch)
     if args.quick:
-        for key, value in QUICK_DATA.items():
-            argv += ["--" + key.replace("_", "-"), str(value)]
-    if not args.progress:
-        argv += ["--no-progress"]
-    argv += ["--overwrite"] if args.fresh else ["--resume"]
-    return argv
+        values.update(QUICK_DATA)
+    return RunConfig(**values)
 
 
 def summary_table(results: Sequence[Dict]) -> str:
@@ -133,10 +116,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     started = time.perf_counter()
     models = [m.strip() for m in args.models.split(",") if m.strip()]
-    from torch_acs.models.baselines import MODEL_NAMES
-    unknown = [m for m in models if m not in MODEL_NAMES]
+    unknown = [m for m in models if m not in MODELS]
     if unknown or not models:
-        raise SystemExit(f"--models: unknown {unknown}; choose from {', '.join(MODEL_NAMES)}")
+        raise SystemExit(f"--models: unknown {unknown}; choose from {', '.join(MODELS)}")
     args.first_model = models[0]
     dataset = choose_dataset(args)
     epochs = args.epochs if args.epochs is not None else (2 if args.quick else DEFAULT_EPOCHS[dataset])
@@ -149,7 +131,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     results = []
     for model in models:
-        results.append(harness.run(run_argv(model, args, dataset, epochs, out)))
+        results.append(train(run_config(model, args, dataset, epochs, out),
+                             resume=not args.fresh, overwrite=args.fresh))
     total = time.perf_counter() - started
 
     table = summary_table(results)
@@ -162,7 +145,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text(header + table + commands, encoding="utf-8")
     try:
-        from benchmarks.plot_curves import plot_curves
+        from benchmarks.results.curves import plot_curves
         for res in results:
             res["_path"] = res["config"]["out"]
         plot_curves(results, str(out / "curves.png"), f"Princeton benchmark, {dataset}")
@@ -172,7 +155,3 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(header + table, end="")
     print(f"\n(summary: {out / 'summary.md'}, curves: {out / 'curves.png'})")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,9 @@
 """Pictures of FAUST correspondences and of the ALBO, one sub-command each.
 
-    python benchmarks/pictures.py transfer --pred PRED.npz --out pictures/
-    python benchmarks/pictures.py errors   --pred PRED.npz --out pictures/
-    python benchmarks/pictures.py curves   --pred A.npz B.npz --label A B --out pictures/
-    python benchmarks/pictures.py kernel   --out pictures/
+    python -m benchmarks pictures transfer --pred PRED.npz --out pictures/
+    python -m benchmarks pictures errors   --pred PRED.npz --out pictures/
+    python -m benchmarks pictures curves   --pred A.npz B.npz --label A B --out pictures/
+    python -m benchmarks pictures kernel   --out pictures/
 
 ``PRED.npz`` holds the per-vertex predictions on the test shapes:
 
@@ -18,7 +18,7 @@ colours to each test shape through ``pred``; ``errors`` colours each test
 shape by the geodesic error on the reference of its vertices' predictions
 (:mod:`torch_acs.metrics`, normalised by sqrt(area) unless ``--normalise``);
 ``curves`` plots the Princeton accuracy curves of several runs (delegates to
-``benchmarks/plot_curves.py`` when given result JSON files); ``kernel``
+``python -m benchmarks curves`` when given result JSON files); ``kernel``
 draws the oriented ALBO kernels at one vertex for several angles (the paper's
 Figure 1). ``--backend open3d`` needs Open3D with an off-screen (EGL or
 Vulkan) driver; ``auto`` uses it when it works, else matplotlib.
@@ -28,16 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 from torch_acs.viz import figures  # noqa: E402
 from torch_acs.viz.render import View  # noqa: E402
@@ -134,18 +129,13 @@ def cmd_errors(args):
 
 def cmd_curves(args):
     out = Path(args.out) / "curves.png"
-    plot_curves = REPO / "benchmarks" / "plot_curves.py"
     if args.results:
-        if not plot_curves.exists():
-            raise SystemExit("result JSON files need benchmarks/plot_curves.py; "
-                             "pass --pred NPZ files instead")
         if args.label:
             raise SystemExit("--label is for --pred files; result JSONs carry their own labels")
-        cmd = [sys.executable, "-m", "benchmarks.plot_curves",
-               *[str(Path(r).resolve()) for r in args.results], "--out", str(out.resolve())]
-        if args.title:
-            cmd += ["--title", args.title]
-        subprocess.run(cmd, check=True, cwd=REPO)
+        from benchmarks.results import curves
+
+        curves.main([*args.results, "--out", str(out)] + (["--title", args.title]
+                                                           if args.title else []))
         return [out]
     if not args.pred:
         raise SystemExit("give result JSON files or --pred NPZ files")
@@ -240,7 +230,7 @@ def build_parser():
 
     c = sub.add_parser("curves", help="Princeton accuracy curves of several runs")
     common(c)
-    c.add_argument("results", nargs="*", help="result JSON files (via benchmarks/plot_curves.py)")
+    c.add_argument("results", nargs="*", help="result JSON files (via python -m benchmarks curves)")
     c.add_argument("--pred", nargs="*", default=None, help="prediction .npz files")
     c.add_argument("--label", nargs="*", default=None)
     c.add_argument("--reference", type=int, default=0)
@@ -273,7 +263,3 @@ def main(argv=None):
         print(f"wrote {o} ({os.path.getsize(o) / 1024:.0f} KB) in "
               f"{time.perf_counter() - start:.1f} s")
     return outs
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,7 @@
 """Refine saved FAUST predictions (PMF or ZoomOut) and score them before and after.
 
-    python -m benchmarks.refine runs/acscnn/predictions.npz --method pmf --out runs/acscnn/pmf.json
-    python -m benchmarks.refine runs/acscnn/predictions.npz --method zoomout --out runs/acscnn/zoomout.json
+    python -m benchmarks refine runs/acscnn/predictions.npz --method pmf --out runs/acscnn/pmf.json
+    python -m benchmarks refine runs/acscnn/predictions.npz --method zoomout --out runs/acscnn/zoomout.json
 
 Reads ``pred [S, N]``, ``target [S, N]`` and ``names [S]`` (``tr_reg_XXX``)
 from the predictions file and refines every shape's map with
@@ -169,7 +169,3 @@ def main(argv=None):
           f"mean error {b['mean_error']:.4f} -> {a['mean_error']:.4f}; "
           f"{report['mean_time_per_shape_s']:.1f} s per shape; wrote {args.out}, {out_npz}")
     return report
-
-
-if __name__ == '__main__':
-    main()

@@ -1,35 +1,21 @@
-"""Result files of the benchmarks: JSON written atomically, and the command line that made them."""
+"""Result files of the benchmarks: JSON written atomically
+(:func:`torch_acs.utils.files.write_json`), and the command line that made them."""
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Optional, Sequence
 
-import numpy as np
+from torch_acs.utils.files import write_json
 
-
-def _json_default(obj):
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+__all__ = ["write_json", "script_command"]
 
 
-def write_json(path: Path, obj: Any) -> None:
-    """``obj`` as indented JSON (numpy scalars/arrays and paths converted), written
-    atomically with :func:`torch_acs.datasets.cache.atomic_write`."""
-    from torch_acs.utils.files import atomic_write
-
-    text = json.dumps(obj, indent=1, default=_json_default).encode()
-    atomic_write(Path(path), lambda f: f.write(text + b"\n"))
+def script_command(argv: Optional[Sequence[str]] = None, name: Optional[str] = None) -> str:
+    """``python -m benchmarks <name> <arguments>`` of this invocation (``argv`` as
+    passed to ``main``; ``name`` defaults to the subcommand being run)."""
+    name = name or _current_command()
+    return " ".join(["python -m benchmarks", name] + list(argv if argv else sys.argv[2:]))
 
 
-def script_command(argv: Optional[Sequence[str]] = None) -> str:
-    """``<script name> <arguments>`` of this invocation (``argv`` as passed to ``main``)."""
-    return " ".join([Path(sys.argv[0]).name] + list(argv if argv else sys.argv[1:]))
+def _current_command() -> str:
+    return sys.argv[1] if len(sys.argv) > 1 else "?"

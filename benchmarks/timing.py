@@ -5,23 +5,18 @@ limit BLAS/OpenMP threads before numpy or torch load can import this first.
 """
 from __future__ import annotations
 
-import platform
 import time
-from pathlib import Path
 from typing import Callable, List, Sequence, Tuple, TypeVar
 
 T = TypeVar("T")
 
 
 def cpu_model() -> str:
-    """The CPU's model name from ``/proc/cpuinfo`` (``platform.processor()`` elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    """The CPU's model name (:func:`torch_acs.utils.machine.cpu_model`, imported
+    only when called, so this module stays free of torch at import)."""
+    from torch_acs.utils.machine import cpu_model as _cpu_model
+
+    return _cpu_model()
 
 
 def synchronize(device) -> None:

@@ -14,7 +14,7 @@
 # Settings (environment): MODEL=acscnn, EPOCHS=100, DECAY=0 (first epoch of the
 # lr x0.1 decay; 0 = constant lr, as the released ACSCNN script; for PyG's
 # SplineCNN example use MODEL=spline DECAY=61), SEED=0,
-# DEVICE=cuda, BUDGET=420 (seconds), PY=python3, EXTRA (more benchmarks.faust
+# DEVICE=cuda, BUDGET=420 (seconds), PY=python3, EXTRA (more `python -m benchmarks train`
 # arguments), FAUST (source of `stage`, default $TORCH_ACS_FAUST or
 # ../shared/data/MPI-FAUST).
 set -euo pipefail
@@ -51,7 +51,7 @@ run() {
   [ -f "runs/$name/checkpoint.pt" ] && resume=(--resume)
   set +e
   # shellcheck disable=SC2086
-  "$PY" -m benchmarks.faust --model "$model" --epochs "${EPOCHS:-100}" \
+  "$PY" -m benchmarks train --model "$model" --epochs "${EPOCHS:-100}" \
     --lr-decay-epoch "${DECAY:-0}" --seed "$seed" --device "${DEVICE:-cuda}" \
     --root .faust/MPI-FAUST --out "runs/$name" --curve-every 25 --no-progress \
     --time-budget "${BUDGET:-420}" "${resume[@]}" ${EXTRA:-}

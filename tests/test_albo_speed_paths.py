@@ -16,19 +16,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import eigh_tridiagonal
 
-from dense import dense_operators
+from dense import anisotropic_albo, dense_operators
 from conftest import bumpy_sphere as bumpy
 from torch_acs.geometry import albo as albo_module
 from torch_acs.geometry import mesh as mesh_module
 from torch_acs.geometry import albo_operators, mesh_edges, primitives
 from torch_acs.geometry.albo import (LAMBDA_TOL, _lanczos, _lanczos_start, _lanczos_workspace,
-                                     _stiffness_entries, _top_eigenpair, _top_ritz, angles,
-                                     face_frames, operator_pattern, stiffness_parts)
+                                     _top_eigenpair, _top_ritz, face_frames)
 from torch_acs.geometry.curvature import direction_confidence, principal_directions
-from torch_acs.geometry.mesh import (cross3, directed_pattern, dot3, face_areas,
+from torch_acs.geometry.mesh import (cross3, directed_pattern, dot3,
                                      interior_face_pairs, nonzero3, norm3, pattern_csr,
                                      sym3_eigh, sym3_eigh_lower)
-from torch_acs.geometry.validation import log_ramp
+from torch_acs.geometry.validation import log_ramp, normalize_scale
 
 
 def rotations(rng, m):
@@ -279,10 +278,7 @@ def test_pattern_against_unique(mesh):
     num_nodes = len(pos) + (3 if mesh == "isolated" else 0)
     if mesh == "empty":
         face = face[:0]
-    index, slot = operator_pattern(face, num_nodes)
-    ref_index, ref_slot = reference_pattern(face, num_nodes)
-    np.testing.assert_array_equal(index, ref_index)
-    np.testing.assert_array_equal(slot, ref_slot)
+    ref_index, _ = reference_pattern(face, num_nodes)
     edges = mesh_edges(face, num_nodes)[0]
     full, to_small, to_large, loop = directed_pattern(edges, num_nodes)
     np.testing.assert_array_equal(full, ref_index)
@@ -301,27 +297,24 @@ def test_pattern_against_unique(mesh):
 
 
 @pytest.mark.parametrize("per_face_alpha", [False, True])
-def test_stiffness_parts_against_per_angle_assembly(per_face_alpha):
+def test_operators_against_dense_per_angle_assembly(per_face_alpha, monkeypatch):
+    """albo_operators (stiffness of all angles from three assembled parts) equals
+    the operator assembled face by face at each angle (tests/dense.py)."""
     pos, face = bumpy(2)
+    pos = normalize_scale(pos)
     dirs = principal_directions(pos, face)
-    u, v, n, _ = face_frames(pos, face, dirs.u_max, direction_confidence(dirs))
-    area = face_areas(pos, face)
-    alpha = 10.0 * np.random.default_rng(7).random(len(face)) if per_face_alpha else 10.0
-    edge, diag = stiffness_parts(pos, face, area, u, v, alpha)
-    index, slot = operator_pattern(face, len(pos))
-    edges = mesh_edges(face, len(pos))[0]
-    _, to_small, to_large, loop = directed_pattern(edges, len(pos))
-    for theta in np.r_[angles(8), 0.3, 2.9]:
-        a = np.cos(theta) * u + np.sin(theta) * v
-        local = _stiffness_entries(pos, face, area, a, np.cross(n, a), alpha)
-        ref = np.bincount(slot.ravel(), weights=local.ravel(), minlength=index.shape[1])
-        c, s = np.cos(theta), np.sin(theta)
-        fast_edge = c * c * edge[0] + s * s * edge[1] + c * s * edge[2]
-        fast_diag = c * c * diag[0] + s * s * diag[1] + c * s * diag[2]
-        scale = np.abs(ref).max()
-        np.testing.assert_allclose(fast_edge, ref[to_small], atol=1e-13 * scale)
-        np.testing.assert_allclose(fast_edge, ref[to_large], atol=1e-13 * scale)
-        np.testing.assert_allclose(fast_diag, ref[loop], atol=1e-13 * scale)
+    u, v, _, aniso = face_frames(pos, face, dirs.u_max, direction_confidence(dirs))
+    alpha = 10.0
+    if per_face_alpha:  # confidences below one: alpha varies across faces
+        aniso = np.random.default_rng(7).random(len(face))
+        monkeypatch.setattr(albo_module, "face_frames", lambda *a: (u, v, None, aniso))
+    theta = np.r_[np.arange(8) * np.pi / 8, 0.3, 2.9]
+    op = albo_operators(pos, face, alpha=alpha, theta=theta)
+    got = dense_operators(op.index, op.weight, len(pos))
+    for h, t in enumerate(theta):
+        ref, lam = anisotropic_albo(pos, face, u, v, alpha * aniso, t)
+        assert op.lambda_max[h] == pytest.approx(lam, rel=1e-9)
+        np.testing.assert_allclose(got[h], ref, atol=1e-10)
 
 
 def test_interior_face_pairs_against_sort(monkeypatch):

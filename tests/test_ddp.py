@@ -3,7 +3,7 @@
 * the gradient DDP averages over 2 processes (one shape each) equals the
   single-process gradient of the same 2-shape batch, and training keeps the
   replicas identical;
-* ``benchmarks/train_ddp.py`` runs under ``torchrun`` and trains.
+* ``python -m benchmarks ddp`` runs under ``torchrun`` and trains.
 """
 import json
 import os
@@ -149,12 +149,12 @@ def test_ddp_trains_and_keeps_replicas_equal(ddp_run):
 
 def test_torchrun_cli(tmp_path):
     out = tmp_path / "run"
-    env = dict(os.environ, PYTHONPATH=str(REPO), GLOO_SOCKET_IFNAME="lo", OMP_NUM_THREADS="1")
+    env = dict(os.environ, GLOO_SOCKET_IFNAME="lo", OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "1", "--nproc_per_node",
            "2", "--master_addr", "127.0.0.1", "--master_port", str(_free_port()),
-           str(REPO / "benchmarks" / "train_ddp.py"), "--dataset", "synthetic",
+           "-m", "benchmarks", "ddp", "--dataset", "synthetic",
            "--synthetic-train", "4", "--synthetic-test", "2", "--synthetic-vertices", "300",
-           "--epochs", "4", "--hidden", "16", "--num-layers", "2", "--K", "4",
+           "--epochs", "4", "--hidden", "16", "--layers", "2", "--K", "4",
            "--num-angles", "2", "--head-hidden", "32", "--dropout", "0", "--lr", "0.01",
            "--threads", "1", "--no-progress", "--out", str(out)]
     subprocess.run(cmd, check=True, env=env, cwd=REPO, timeout=600, capture_output=True)

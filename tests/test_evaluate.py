@@ -1,16 +1,11 @@
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch_geometric.data import Data
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from benchmarks import evaluate, faust as harness  # noqa: E402
-from torch_acs.geometry import primitives  # noqa: E402
+from benchmarks import evaluate, train as harness
+from torch_acs.geometry import primitives
 
 TINY = ["--dataset", "synthetic", "--synthetic-vertices", "240", "--synthetic-train", "3",
         "--synthetic-test", "2", "--hidden", "8", "--layers", "2", "--head-hidden", "16",

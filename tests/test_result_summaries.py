@@ -1,7 +1,7 @@
 """Result tables: run descriptions and the per-seed summary (benchmarks/)."""
-from benchmarks.plot_curves import describe
-from benchmarks.results_table import results_table
-from benchmarks.seed_summary import group_runs, summary_table
+from benchmarks.results.curves import describe
+from benchmarks.results.table import results_table
+from benchmarks.results.seeds import group_runs, summary_table
 
 
 def _result(seed, accs, directions="robust", alpha=10.0, model="acscnn", complete=True):
@@ -54,7 +54,7 @@ def test_results_table_lists_every_resume():
 def test_refinement_report_plots_as_its_own_curve(tmp_path):
     import json
 
-    from benchmarks.plot_curves import load_results, plot_curves
+    from benchmarks.results.curves import load_results, plot_curves
 
     run = _result(0, [0.8])
     report = {"method": "pmf", "command": "python -m benchmarks.refine p.npz --method pmf",
@@ -68,3 +68,25 @@ def test_refinement_report_plots_as_its_own_curve(tmp_path):
     assert describe(res) == "acscnn H=4 K=8 4x32 robust + pmf"
     assert res["acc_0"] == 0.95 and res["princeton"]["curve"] == [0.95, 0.99, 1.0]
     assert plot_curves([res], str(tmp_path / "c.png")) == 1
+
+
+def test_every_committed_result_loads_in_the_table_and_as_a_config():
+    """The committed training results keep loading after the experiment API:
+    one table row each, and each configuration is a valid RunConfig."""
+    import glob
+    import json
+    from pathlib import Path
+
+    from benchmarks.results.curves import load_results
+    from torch_acs.experiment import RunConfig
+
+    repo = Path(__file__).resolve().parents[1]
+    paths = sorted(glob.glob(str(repo / "results/faust/*_training.json"))
+                   + glob.glob(str(repo / "results/faust/runs/*.json")))
+    assert len(paths) >= 10
+    table = results_table(load_results(paths))
+    assert len(table.strip().splitlines()) == 2 + len(paths)
+    for path in paths:
+        record = json.loads(Path(path).read_text())
+        cfg = RunConfig.from_dict(record["config"])
+        assert cfg.model == record["model"] and cfg.resolved().lr == record["config"]["lr"]

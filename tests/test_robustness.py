@@ -584,7 +584,9 @@ def as_data(pos, face):
 
 
 @pytest.mark.parametrize("make, exc, match", [
-    (lambda d: Data(pos=d.pos), ValueError, "missing: data.face"),
+    (lambda d: Data(pos=d.pos), ValueError, "needs a triangle mesh.*missing: data.face.*mesh it"),
+    (lambda d: Data(pos=d.pos, face=d.face[:, :0]), ValueError, r"triangle mesh.*\[3, 0\].*mesh it"),
+    (lambda d: Data(pos=d.pos, face=d.face.t()[:0]), ValueError, r"triangle mesh.*\[0, 3\].*mesh it"),
     (lambda d: Data(face=d.face), ValueError, "missing: data.pos"),
     (lambda d: Data(pos=d.pos, face=d.face.float()), TypeError, "integer tensor"),
     (lambda d: Data(pos=d.pos, face=d.face.t().contiguous()), ValueError, r"\[F, 3\]"),
@@ -622,7 +624,16 @@ def test_edge_case_meshes_flow_through_acs_cheb_conv(case):
         face = np.zeros((0, 3), dtype=np.int64)
     else:
         pos, face = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    data = ALBOTransform(num_angles=4)(as_data(pos, face))
+    data = as_data(pos, face)
+    if case == "isolated":
+        data = ALBOTransform(num_angles=4)(data)
+    else:
+        # The transform refuses point clouds; the low-level operators still handle them.
+        with pytest.raises(ValueError, match="needs a triangle mesh"):
+            ALBOTransform(num_angles=4)(data)
+        op = albo_operators(pos, face, num_angles=4)
+        data.albo_index = torch.from_numpy(op.index).long()
+        data.albo_weight = torch.from_numpy(op.weight).float()
     n = len(pos)
     assert data.albo_index.shape[1] == data.albo_weight.shape[0] >= n
     assert torch.isfinite(data.albo_weight).all()

@@ -1,5 +1,4 @@
 """torch_acs.viz: colours, renderer, kernels, and the pictures CLI."""
-import sys
 
 import matplotlib
 
@@ -9,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import FAUST_REG, REPO
+from conftest import FAUST_REG
 from torch_acs import ACSChebConv
 from torch_acs.geometry import primitives
 from torch_acs.geometry.albo import albo_operators
@@ -180,12 +179,9 @@ def _faust_or_skip():
 
 
 def _run_pictures(capsys, *args):
-    """``benchmarks/pictures.py ARGS`` in this process; returns its stdout."""
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    try:
-        import pictures
-    finally:
-        sys.path.pop(0)
+    """``python -m benchmarks pictures ARGS`` in this process; returns its stdout."""
+    from benchmarks import pictures
+
     pictures.main(list(args))
     return capsys.readouterr().out
 

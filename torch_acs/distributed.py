@@ -7,7 +7,7 @@ process when CUDA is available, else gloo on CPU) and returns where this
 process stands. Without those variables it returns a single-process
 context, so the same script runs with ``python`` or ``torchrun``.
 
-A typical loop (see ``benchmarks/train_ddp.py``)::
+A typical loop (see ``python -m benchmarks ddp``)::
 
     ctx = init_distributed()
     dataset = build_dataset_once(ctx, lambda: FAUST(root, "train", pre_transform=pre))

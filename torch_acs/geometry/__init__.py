@@ -1,5 +1,5 @@
 """Mesh geometry in plain numpy/scipy: curvature, FEM operators, the ALBO."""
-from .albo import ALBO, albo_operators, angles, face_principal_frames
+from .albo import ALBO, albo_operators, angles
 from .curvature import PrincipalDirections, curvature_tensors, principal_directions
 from .validation import MeshWarning, check_mesh, clean_mesh
 from .mesh import (face_areas, face_normals, mesh_edges, signed_dihedral_angles,
@@ -7,7 +7,7 @@ from .mesh import (face_areas, face_normals, mesh_edges, signed_dihedral_angles,
 
 __all__ = [
     "MeshWarning", "check_mesh", "clean_mesh",
-    "ALBO", "albo_operators", "angles", "face_principal_frames",
+    "ALBO", "albo_operators", "angles",
     "PrincipalDirections", "curvature_tensors", "principal_directions",
     "face_areas", "face_normals", "mesh_edges", "signed_dihedral_angles",
     "vertex_masses", "vertex_normals",

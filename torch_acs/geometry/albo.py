@@ -26,7 +26,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .curvature import DIRECTIONS, direction_confidence, principal_directions
-from .mesh import (cross3, directed_pattern, dot3, face_normals, mesh_edges, norm3, pattern_csr,
+from .mesh import (SYM3_LOWER, cross3, directed_pattern, dot3, face_normals, norm3, pattern_csr,
                    sym3_eigh_lower)
 from .validation import (MeshWarning, check_finite_operator, check_mesh, clean_mesh,
                          describe_indices, log_ramp, normalize_scale)
@@ -88,7 +88,7 @@ def face_frames(pos: np.ndarray, face: np.ndarray, vertex_u_max: np.ndarray,
     u0, u1, u2 = u[:, 0], u[:, 1], u[:, 2]
     # Lower triangle of the line tensor sum_c u_c u_c^T.
     lower = np.empty((len(face), 6))
-    for k, (i, j) in enumerate(_LOWER):
+    for k, (i, j) in enumerate(SYM3_LOWER):
         lower[:, k] = u0[:, i] * u0[:, j] + u1[:, i] * u1[:, j] + u2[:, i] * u2[:, j]
     evals, evecs = sym3_eigh_lower(lower)
     along = dot3(u, evecs[:, None, :, 2])  # [F, 3]: each corner along the dominant line
@@ -118,57 +118,6 @@ def face_frames(pos: np.ndarray, face: np.ndarray, vertex_u_max: np.ndarray,
     return u_major, u_minor, n, weight
 
 
-#: (row, column) of the lower triangle of a symmetric 3x3 matrix, in the order
-#: :func:`torch_acs.geometry.mesh.sym3_eigh_lower` takes.
-_LOWER = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
-
-
-def face_principal_frames(pos: np.ndarray, face: np.ndarray, vertex_u_max: np.ndarray):
-    """Per-face ``(u_M, u_m, n_f)``, each ``[F, 3]`` (:func:`face_frames` without weights)."""
-    return face_frames(pos, face, vertex_u_max)[:3]
-
-
-def _stiffness_entries(pos, face, area, a, b, alpha):
-    """Local stiffness ``[F, 3, 3]``: ``(e_i.a)(e_j.a) + (e_i.b)(e_j.b)/(1+alpha)``, over 4 area.
-
-    ``e_i`` is the edge opposite corner ``i``; ``grad phi_i = n x e_i / (2 area)``,
-    and ``(n x e).a = -e.b``, ``(n x e).b = e.a``.
-    """
-    p = pos[face]
-    e = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
-    ea = np.einsum("fcd,fd->fc", e, a)
-    eb = np.einsum("fcd,fd->fc", e, b)
-    if np.ndim(alpha):  # per-face anisotropy
-        alpha = np.asarray(alpha)[:, None, None]
-    local = ea[:, :, None] * ea[:, None, :] + eb[:, :, None] * eb[:, None, :] / (1.0 + alpha)
-    return local / (4.0 * area)[:, None, None]
-
-
-def stiffness_parts(pos, face, area, u, v, alpha):
-    r"""Stiffness of every angle at once: ``S(theta) = c^2 S_P + s^2 S_Q + c s S_R``.
-
-    With ``a = c u + s v``, ``b = n x a = c v - s u`` (``c = cos theta``,
-    ``s = sin theta``; ``v = n x u`` and ``u`` orthogonal to the face normal
-    ``n``), the local entries of :func:`_stiffness_entries` are ``e_i.a =
-    c e_i.u + s e_i.v`` and ``e_i.b = c e_i.v - s e_i.u``, so with ``k = 1 /
-    (1 + alpha)``
-
-    .. math::
-        P_{ij} = u_i u_j + k v_i v_j, \quad Q_{ij} = v_i v_j + k u_i u_j, \quad
-        R_{ij} = (1 - k)(u_i v_j + v_i u_j)
-
-    (``u_i = e_i.u``, ``v_i = e_i.v``, each over ``4 area``) are assembled
-    once instead of once per angle. ``alpha`` is a scalar or per face.
-
-    Returns ``(edge [3, E], diag [3, N])``: rows ``P, Q, R`` summed over the
-    faces of each undirected edge of ``mesh_edges(face)`` (the entry
-    ``S_ij = S_ji``) and of each vertex (``S_ii``), in face order as the
-    per-angle assembly adds them.
-    """
-    edges, face_edge, _ = mesh_edges(face, len(pos))
-    return _stiffness_parts(pos, face, area, u, v, alpha, face_edge, len(edges))
-
-
 def _stiffness_parts(pos, face, area, u, v, alpha, face_edge, num_edges):
     p0, p1, p2 = pos[face[:, 0]], pos[face[:, 1]], pos[face[:, 2]]
     e = np.stack([p2 - p1, p0 - p2, p1 - p0], axis=1)  # [F, corner, 3]: opposite edges
@@ -192,26 +141,6 @@ def _stiffness_parts(pos, face, area, u, v, alpha, face_edge, num_edges):
         for r, part in enumerate(parts):
             out[r] = np.bincount(where, weights=part.ravel(), minlength=size)
     return edge, diag
-
-
-def operator_pattern(face: np.ndarray, num_nodes: int):
-    """Sparsity pattern of the FEM operator: directed mesh edges plus self-loops.
-
-    Returns ``index [2, E']`` (source, target) sorted by target then source, and
-    ``slot [F, 3, 3]``: the position in that list of entry ``(face[i], face[j])``
-    with ``face[i]`` the target.
-    """
-    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
-    edges, face_edge, _ = mesh_edges(face, num_nodes)
-    index, to_small, to_large, loop = directed_pattern(edges, num_nodes)
-    slot = np.empty((len(face), 3, 3), dtype=np.int64)
-    for c in range(3):
-        slot[:, c, c] = loop[face[:, c]]
-        i, j, e = (c + 1) % 3, (c + 2) % 3, face_edge[:, c]
-        small_i = face[:, i] < face[:, j]  # target face[i] is the edge's smaller end
-        slot[:, i, j] = np.where(small_i, to_small[e], to_large[e])
-        slot[:, j, i] = np.where(small_i, to_large[e], to_small[e])
-    return index, slot
 
 
 #: Residual tolerance for ``lambda*``: the iteration stops when ``||N x - theta x||
@@ -388,6 +317,28 @@ def largest_eigenvalue(matrix: sp.spmatrix, tol: float = 1e-10, maxiter: int = 5
     return _top_eigenpair(matrix, v0, tol, maxiter)[0]
 
 
+def check_albo_parameters(alpha: float, num_angles: int, curvature_smoothing: int,
+                          directions: str) -> None:
+    """The one validation of the ALBO's hyperparameters (used by
+    :func:`albo_operators` and :class:`~torch_acs.transforms.ALBOTransform`).
+
+    ``alpha`` must be finite and ``> -1`` (the conductivity
+    ``a a^T / (1 + alpha) + b b^T`` is then positive definite; ``alpha < 0``
+    swaps the fast and slow axes), ``num_angles`` a positive integer,
+    ``curvature_smoothing`` an integer ``>= 0``, ``directions`` one of
+    :data:`~torch_acs.geometry.curvature.DIRECTIONS`.  Raises :class:`ValueError`.
+    """
+    if not (np.isfinite(alpha) and alpha > -1):
+        raise ValueError(f"alpha must be a finite number > -1 (got {alpha})")
+    if int(num_angles) != num_angles or num_angles < 1:
+        raise ValueError(f"num_angles must be a positive integer (got {num_angles})")
+    if int(curvature_smoothing) != curvature_smoothing or curvature_smoothing < 0:
+        raise ValueError(f"curvature_smoothing must be an integer >= 0 "
+                         f"(got {curvature_smoothing})")
+    if directions not in DIRECTIONS:
+        raise ValueError(f"directions must be one of {DIRECTIONS} (got {directions!r})")
+
+
 def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
                    num_angles: int = 8, curvature_smoothing: int = 10,
                    directions: str = "robust", theta=None) -> ALBO:
@@ -428,26 +379,22 @@ def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
     otherwise, which would be a bug).
 
     Cost: the stiffness of all angles comes from three assemblies
-    (:func:`stiffness_parts`); each angle's ``lambda*`` (residual tolerance
+    (:func:`_stiffness_parts`); each angle's ``lambda*`` (residual tolerance
     :data:`LAMBDA_TOL`) is a plain Lanczos iteration started from the previous
     angle's eigenvector (:data:`WARM_START_MIX`), which ARPACK then certifies
     (:func:`_top_eigenpair`). Every step is linear in the mesh size but the
     sorts of the edge table and of the pattern; the number of Lanczos steps
     grows slowly on finer meshes, whose spectrum is denser at the top
-    (``benchmarks/albo_speed.py`` measures it).
+    (``python -m benchmarks speed albo`` measures it).
     """
-    if not np.isfinite(alpha) or alpha <= -1:
-        raise ValueError(f"alpha must be a finite number > -1 (got {alpha})")
+    check_albo_parameters(alpha, 1 if theta is not None else num_angles, curvature_smoothing,
+                          directions)
     if theta is None:
-        if int(num_angles) != num_angles or num_angles < 1:
-            raise ValueError(f"num_angles must be a positive integer (got {num_angles})")
         theta = angles(int(num_angles))
     else:
         theta = np.asarray(theta, dtype=np.float64).ravel()
         if not np.isfinite(theta).all():
             raise ValueError("theta must be finite")
-    if directions not in DIRECTIONS:
-        raise ValueError(f"directions must be one of {DIRECTIONS}, got {directions!r}")
     num_angles = len(theta)
     pos, face = check_mesh(pos, face)
     pos = normalize_scale(pos)

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .mesh import (cross3, directed_pattern, mesh_edges, nonzero3, norm3, pattern_csr,
-                   signed_dihedral_angles, sym3_eigh_lower, vertex_normals)
+                   signed_dihedral_angles, sym3_eigh_lower, vertex_normals, SYM3_LOWER)
 from .validation import check_mesh, clean_mesh, log_ramp, normalize_scale
 
 DIRECTIONS = ("robust", "released")
@@ -56,7 +56,7 @@ def _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern):
 
 def _tensor_lower(pos, face, smoothing, topology, pattern) -> np.ndarray:
     """:func:`curvature_tensors` (validated input) as lower triangles ``[N, 6]``, in the
-    order of :data:`_LOWER`."""
+    order of :data:`SYM3_LOWER`."""
     num_nodes = len(pos)
     edges, face_edge, count = mesh_edges(face, num_nodes) if topology is None else topology
     beta = signed_dihedral_angles(pos, face, edges, face_edge, count)
@@ -70,7 +70,7 @@ def _tensor_lower(pos, face, smoothing, topology, pattern) -> np.ndarray:
     # T_e = coef e_hat e_hat^T: its lower triangle (xx, yx, yy, zx, zy, zz), each
     # entry (i, j) computed as (coef e_i) e_j.
     ce = coef[:, None] * e_hat
-    lower = [ce[:, i] * e_hat[:, j] for i, j in _LOWER]
+    lower = [ce[:, i] * e_hat[:, j] for i, j in SYM3_LOWER]
 
     # One bincount over both end points (end 0 first, then end 1) adds in the
     # same order as two np.add.at passes would, only faster.
@@ -88,10 +88,6 @@ def _tensor_lower(pos, face, smoothing, topology, pattern) -> np.ndarray:
         for _ in range(smoothing):
             tensor = ring @ tensor
     return tensor
-
-
-#: (row, column) of the lower triangle, in the order of the 6 stored entries.
-_LOWER = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
 
 
 def _quadratic_form(lower: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -263,6 +263,11 @@ def sym3_eigh(a: np.ndarray):
     return sym3_eigh_lower(a.reshape(len(a), 9)[:, [0, 3, 4, 6, 7, 8]])
 
 
+#: (row, column) of the six stored entries of a symmetric 3x3 matrix's lower
+#: triangle, in the order :func:`sym3_eigh_lower` takes them.
+SYM3_LOWER = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
+
+
 def sym3_eigh_lower(lower: np.ndarray):
     """:func:`sym3_eigh` from lower triangles ``[M, 6]``: ``(a00, a10, a11, a20, a21, a22)``."""
     lower = np.asarray(lower, dtype=np.float64)

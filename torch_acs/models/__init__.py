@@ -1,3 +1,5 @@
 from .acscnn import ACSCNN
+from .registry import MODELS, ModelSpec, build_model, get_model, model_names, register_model
 
-__all__ = ["ACSCNN"]
+__all__ = ["ACSCNN", "MODELS", "ModelSpec", "build_model", "get_model", "model_names",
+           "register_model"]

@@ -29,53 +29,29 @@ no normalisation.)  Widths default to ``hidden`` in every layer (as
 is ``hidden // 2`` as in the example.  What each model takes from its own
 paper is noted on its builder below.
 
-**Training schedule** (used by :mod:`benchmarks.faust`, see
-:func:`default_lr`): Adam, batch of one shape, learning rate 0.01 for
+The builders are registered by name in :mod:`torch_acs.models.registry`
+(:func:`~torch_acs.models.registry.build_model`).
+
+**Training schedule** (the registry's ``lr``, used by :mod:`torch_acs.experiment`): Adam, batch of one shape, learning rate 0.01 for
 SplineCNN (PyG's example) and 1e-3 for the others (ACSCNN's release and the
 safer choice for GCN/ChebNet/FeaStNet/MoNet), multiplied by 0.1 after 60 % of
 the epochs (the example trains 100 epochs and drops the rate at epoch 61).
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, Sequence
+from typing import Callable, Sequence
 
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..nn.spline_conv import make_spline_conv
 
-__all__ = ["MODEL_NAMES", "MODEL_OPTIONS", "build_model", "default_lr",
-           "MeshConvNet", "ACSCNNNet", "count_parameters"]
-
-MODEL_NAMES = ("acscnn", "gcn", "cheb", "spline", "feast", "gmm")
-
-#: Keyword arguments each model accepts in :func:`build_model`, beyond the
-#: common ``hidden``, ``num_layers``, ``head_hidden`` and ``dropout``.
-MODEL_OPTIONS: Dict[str, Sequence[str]] = {
-    "acscnn": ("K", "num_angles"),
-    "gcn": (),
-    "cheb": ("K",),
-    "spline": ("kernel_size", "degree", "spline_backend", "widths"),
-    "feast": ("heads",),
-    "gmm": ("kernel_size",),
-}
-_COMMON = ("hidden", "num_layers", "head_hidden", "dropout")
-
-
-def default_lr(name: str) -> float:
-    """Adam learning rate: 0.01 for SplineCNN (PyG's ``examples/faust.py``),
-    1e-3 otherwise (ACSCNN's release)."""
-    _check_name(name)
-    return 0.01 if name == "spline" else 1e-3
+__all__ = ["MeshConvNet", "ACSCNNNet", "count_parameters"]
 
 
 def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
-
-
-def _check_name(name: str):
-    if name not in MODEL_NAMES:
-        raise ValueError(f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
 
 
 class _Head(nn.Module):
@@ -163,7 +139,7 @@ class ACSCNNNet(nn.Module):
 
 
 # --------------------------------------------------------------------------- builders
-def _gcn(in_channels, num_classes, hidden, num_layers, head_hidden, dropout):
+def gcn_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout):
     """GCN (Kipf & Welling, ICLR 2017): ``GCNConv`` with self-loops and
     symmetric normalisation, the isotropic one-hop baseline.  The GCN paper has
     no FAUST setup; it takes the shared backbone."""
@@ -172,7 +148,7 @@ def _gcn(in_channels, num_classes, hidden, num_layers, head_hidden, dropout):
                        [hidden] * num_layers, num_classes, head_hidden, dropout, "gcn")
 
 
-def _cheb(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, K=16):
+def cheb_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, K=16):
     """ChebNet (Defferrard et al., NeurIPS 2016): ``ChebConv`` with ``K``
     Chebyshev terms of the symmetric normalised graph Laplacian
     (:math:`\\lambda_{max} = 2`).  This is ACSCNN's isotropic, combinatorial
@@ -183,7 +159,7 @@ def _cheb(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, K=
                        [hidden] * num_layers, num_classes, head_hidden, dropout, "cheb")
 
 
-def _spline(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, kernel_size=5,
+def spline_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, kernel_size=5,
             degree=1, spline_backend="auto", widths=None):
     """SplineCNN (Fey et al., CVPR 2018) as in PyG's ``examples/faust.py``:
     ``SplineConv(dim=3, kernel_size=5, degree=1, aggr='add')`` on Cartesian
@@ -202,7 +178,7 @@ def _spline(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, 
                        "spline")
 
 
-def _feast(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, heads=9):
+def feast_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, heads=9):
     """FeaStNet (Verma, Boyer, Verbeek, CVPR 2018): ``FeaStConv`` with
     ``heads`` soft-assigned weight matrices (M = 9 heads in the paper's FAUST
     network, kept here), mean aggregation with self-loops.  The paper's own
@@ -213,7 +189,7 @@ def _feast(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, h
                        [hidden] * num_layers, num_classes, head_hidden, dropout, "feast")
 
 
-def _gmm(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, kernel_size=10):
+def gmm_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, kernel_size=10):
     """MoNet (Monti et al., CVPR 2017): ``GMMConv`` with ``kernel_size``
     learnable diagonal Gaussians over 3-D pseudo-coordinates, mean
     aggregation, root weight.  MoNet's FAUST experiments used geodesic polar
@@ -227,7 +203,7 @@ def _gmm(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, ker
                        "gmm")
 
 
-def _acscnn(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, K=16,
+def acscnn_net(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, K=16,
             num_angles=8):
     """ACSCNN (Li, Liu, Hu, Liu, CVPR 2020):
     :class:`~torch_acs.models.acscnn.ACSCNN` — ``num_layers`` ACSChebConv
@@ -236,34 +212,3 @@ def _acscnn(in_channels, num_classes, hidden, num_layers, head_hidden, dropout, 
     data."""
     return ACSCNNNet(in_channels, num_classes, hidden=hidden, num_layers=num_layers, K=K,
                      num_angles=num_angles, head_hidden=head_hidden, dropout=dropout)
-
-
-_BUILDERS = {"acscnn": _acscnn, "gcn": _gcn, "cheb": _cheb, "spline": _spline,
-             "feast": _feast, "gmm": _gmm}
-
-
-def build_model(name: str, num_classes: int, in_channels: int = 1, hidden: int = 64,
-                num_layers: int = 6, head_hidden: int = 256, dropout: float = 0.5,
-                **kwargs) -> nn.Module:
-    """Build one of :data:`MODEL_NAMES`; the result's ``forward(data)`` returns
-    class scores ``[data.num_nodes, num_classes]``.
-
-    Args:
-        name (str): ``acscnn``, ``gcn``, ``cheb``, ``spline``, ``feast`` or ``gmm``.
-        num_classes (int): Number of reference vertices (6890 on FAUST).
-        in_channels (int): Input feature size (1 for the constant input, 3 for xyz).
-        hidden (int), num_layers (int): Convolution width and depth.
-        head_hidden (int), dropout (float): The head.
-        **kwargs: Model-specific options, see :data:`MODEL_OPTIONS`
-            (e.g. ``K`` and ``num_angles`` for ACSCNN, ``heads`` for FeaStNet);
-            an option the model does not take raises :class:`TypeError`.
-    """
-    _check_name(name)
-    unknown = sorted(set(kwargs) - set(MODEL_OPTIONS[name]))
-    if unknown:
-        raise TypeError(f"model {name!r} takes no option(s) {unknown}; it accepts "
-                        f"{list(_COMMON) + list(MODEL_OPTIONS[name])}")
-    if num_layers < 1:
-        raise ValueError(f"num_layers must be at least 1 (got {num_layers})")
-    return _BUILDERS[name](in_channels, num_classes, hidden, num_layers, head_hidden, dropout,
-                           **kwargs)

@@ -644,11 +644,8 @@ else:  # pragma: no cover - old torch: compiled code calls the autograd function
 
 
 def _has_fast_path(x: Tensor) -> bool:
-    if x.device.type == "cpu":
-        return x.dtype in (torch.float32, torch.float64)
-    if x.device.type == "cuda":
-        return x.dtype in (torch.float32, torch.float64)
-    return False
+    """Whether the device has the sparse CSR products the fused path needs for ``x``'s dtype."""
+    return x.device.type in ("cpu", "cuda") and x.dtype in (torch.float32, torch.float64)
 
 
 def _autocast_dtype(device_type: str) -> Optional[torch.dtype]:

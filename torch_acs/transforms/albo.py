@@ -10,8 +10,7 @@ import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
-from ..geometry.albo import albo_operators
-from ..geometry.curvature import DIRECTIONS
+from ..geometry.albo import albo_operators, check_albo_parameters
 from ..utils.files import atomic_write
 
 
@@ -52,12 +51,16 @@ class ALBOTransform(BaseTransform):
     oriented faces, isolated vertices, non-manifold edges, flat or umbilic
     regions) are repaired with a
     :class:`torch_acs.geometry.validation.MeshWarning`; isolated vertices get
-    zero rows and columns, a mesh without faces an all-zero operator on its
-    self-loops. See ``docs/robustness.md``.
+    zero rows and columns. A :obj:`data` without faces (no :obj:`face`, or an
+    empty one, ``[3, 0]`` or ``[0, 3]``) is a point cloud, not a triangle mesh,
+    and raises a :class:`ValueError` (the low-level
+    :func:`torch_acs.geometry.albo_operators` still returns all-zero
+    self-loops for it). See ``docs/robustness.md``.
 
     Args:
-        alpha (float, optional): Anisotropy :math:`\alpha \ge 0`; :obj:`0` gives
-            the isotropic cotangent Laplacian. (default: :obj:`10.0`)
+        alpha (float, optional): Anisotropy :math:`\alpha > -1`; :obj:`0` gives
+            the isotropic cotangent Laplacian, :math:`\alpha < 0` swaps the fast
+            and slow axes. (default: :obj:`10.0`)
         num_angles (int, optional): Number of angles :math:`H`.
             (default: :obj:`8`)
         curvature_smoothing (int, optional): 1-ring averaging passes applied to
@@ -73,15 +76,7 @@ class ALBOTransform(BaseTransform):
     def __init__(self, alpha: float = 10.0, num_angles: int = 8,
                  curvature_smoothing: int = 10, directions: str = "robust",
                  cache_dir: Optional[str] = None):
-        if not (np.isfinite(alpha) and alpha >= 0):
-            raise ValueError(f"alpha must be a finite number >= 0 (got {alpha})")
-        if int(num_angles) != num_angles or num_angles < 1:
-            raise ValueError(f"num_angles must be a positive integer (got {num_angles})")
-        if int(curvature_smoothing) != curvature_smoothing or curvature_smoothing < 0:
-            raise ValueError(f"curvature_smoothing must be an integer >= 0 "
-                             f"(got {curvature_smoothing})")
-        if directions not in DIRECTIONS:
-            raise ValueError(f"directions must be one of {DIRECTIONS} (got {directions!r})")
+        check_albo_parameters(alpha, num_angles, curvature_smoothing, directions)
         self.alpha = float(alpha)
         self.num_angles = int(num_angles)
         self.curvature_smoothing = int(curvature_smoothing)
@@ -108,9 +103,10 @@ class ALBOTransform(BaseTransform):
         pos, face = getattr(data, "pos", None), getattr(data, "face", None)
         missing = [name for name, value in (("pos", pos), ("face", face)) if value is None]
         if missing:
-            raise ValueError(f"ALBOTransform needs data.pos [N, 3] and data.face [3, F] "
-                             f"(missing: {', '.join('data.' + m for m in missing)}); point "
-                             f"clouds and graphs without triangles have no ALBO")
+            raise ValueError(f"ALBOTransform needs a triangle mesh: data.pos [N, 3] and "
+                             f"data.face [3, F] (missing: "
+                             f"{', '.join('data.' + m for m in missing)}); a point cloud or a "
+                             f"graph without triangles has no ALBO: mesh it first")
         for name, value in (("pos", pos), ("face", face)):
             if not isinstance(value, torch.Tensor):
                 raise TypeError(f"data.{name} must be a torch.Tensor (got {type(value).__name__})")
@@ -121,6 +117,11 @@ class ALBOTransform(BaseTransform):
         if face.is_floating_point() or face.is_complex() or face.dtype == torch.bool:
             raise TypeError(f"data.face must be an integer tensor of vertex indices "
                             f"(got {face.dtype}); cast with data.face.long()")
+        if face.numel() == 0:
+            raise ValueError(f"ALBOTransform needs a triangle mesh, but data.face is empty "
+                             f"(shape {list(face.shape)}); a point cloud has no ALBO: mesh it "
+                             f"first (e.g. surface reconstruction) instead of computing "
+                             f"all-zero operators")
         if face.dim() != 2 or face.size(0) != 3:
             hint = ""
             if face.dim() == 2 and face.size(0) == 4:

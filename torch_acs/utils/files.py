@@ -3,6 +3,7 @@ cache location, stable keys that describe a (pre-)transform, atomic writes."""
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import stat
 import tempfile
@@ -14,7 +15,7 @@ import numpy as np
 import torch
 
 __all__ = ['default_cache_root', 'is_writable_location', 'fingerprint', 'key_digest',
-           'atomic_write', 'atomic_save']
+           'atomic_write', 'atomic_save', 'write_json']
 
 
 def default_cache_root() -> Path:
@@ -119,3 +120,22 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
 def atomic_save(obj: Any, path: Path) -> None:
     """``torch.save`` to ``path`` atomically (see :func:`atomic_write`)."""
     atomic_write(path, lambda stream: torch.save(obj, stream))
+
+
+def _json_default(obj):
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """``obj`` as indented JSON (numpy scalars/arrays and paths converted), written
+    atomically (see :func:`atomic_write`)."""
+    text = json.dumps(obj, indent=1, default=_json_default).encode()
+    atomic_write(Path(path), lambda f: f.write(text + b"\n"))

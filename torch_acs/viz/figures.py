@@ -1,4 +1,4 @@
-r"""The pictures of ``benchmarks/pictures.py``, as functions of arrays.
+r"""The pictures of ``python -m benchmarks pictures``, as functions of arrays.
 
 * :func:`transfer_figure`: colour transfer through predicted correspondences;
 * :func:`error_figure`: per-vertex geodesic error on the test shapes;

@@ -1,7 +1,6 @@
 """The correspondence benchmark harness: model factory, shared pre-transform,
 checkpoint/resume equivalence, result files, tables/plots and the main job."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,15 +13,15 @@ import torch
 import torch.nn.functional as F
 from torch_geometric.data import Batch
 
-from torch_acs.models.baselines import MODEL_NAMES, build_model
+from benchmarks import train as harness
+from benchmarks.results.curves import load_results, plot_curves
+from benchmarks.results.table import results_table
+from torch_acs.experiment.training import flush_denormal_enabled
+from torch_acs.models import build_model, model_names
 from torch_acs.transforms import shared_pre_transform
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # `benchmarks` is a top-level folder, not an installed package
-
-from benchmarks import faust as harness  # noqa: E402
-from benchmarks.plot_curves import load_results, plot_curves  # noqa: E402
-from benchmarks.results_table import results_table  # noqa: E402
+MODEL_NAMES = model_names()
 
 TINY_DATA = ["--dataset", "synthetic", "--synthetic-vertices", "240", "--synthetic-train", "3",
              "--synthetic-test", "2"]
@@ -132,7 +131,7 @@ def test_result_json_and_predictions(reference_run):
     for key in ("command", "commands", "config", "wall_time_s", "train_time_s", "time_per_epoch_s",
                 "num_parameters", "machine", "data", "princeton", "acc_0", "acc_0.01"):
         assert key in on_disk, key
-    assert on_disk["command"].startswith("python -m benchmarks.faust --model acscnn")
+    assert on_disk["command"].startswith("python -m benchmarks train --model acscnn")
     assert on_disk["config"]["num_angles"] == 2 and on_disk["config"]["lr"] == 1e-3
     machine = on_disk["machine"]
     for key in ("platform", "cpu_model", "cores_available", "torch", "torch_geometric"):
@@ -195,6 +194,24 @@ def test_decay_epoch_moves_on_resume_only_before_any_decay(tmp_path):
         _run(tmp_path, "moved", "--resume", "--lr-decay-epoch", "2", epochs=4)
 
 
+def test_checkpoint_of_the_earlier_harness_resumes_bit_for_bit(reference_run, tmp_path):
+    """Checkpoints written before the experiment API stored the invocation flags
+    ``resume``/``overwrite`` in their configuration: they resume unchanged."""
+    full, _ = reference_run
+    _run(tmp_path, "run", "--stop-after", "1")
+    path = tmp_path / "run" / "checkpoint.pt"
+    ckpt = _checkpoint(tmp_path / "run")
+    ckpt["config"].update(resume=False, overwrite=False)
+    torch.save(ckpt, path)
+    _run(tmp_path, "run", "--resume")
+    _assert_same_run(full, tmp_path / "run")
+    ckpt = _checkpoint(tmp_path / "run")
+    ckpt["config"]["no_such_option"] = 1
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match="no_such_option"):
+        _run(tmp_path, "run", "--resume")
+
+
 def test_crash_mid_epoch_then_resume(reference_run, tmp_path, monkeypatch):
     full, _ = reference_run
     calls = {"n": 0}
@@ -230,9 +247,8 @@ def test_sigkill_then_resume(tmp_path):
     """A real `kill -9` of the CLI at an arbitrary point, then --resume."""
     common = ["--model", "gcn", "--seed", "5", "--lr-decay-epoch", "0",
               "--geodesic-cache", str(tmp_path / "geo"), *TINY_DATA, *TINY_MODEL]
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.faust", *common, "--epochs", "10000",
-                             "--out", str(tmp_path / "killed")], cwd=REPO, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks", "train", *common, "--epochs",
+                             "10000", "--out", str(tmp_path / "killed")], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpt = tmp_path / "killed" / "checkpoint.pt"
     try:
@@ -258,7 +274,7 @@ def test_table_and_plot(reference_run, tmp_path):
     table = results_table(results)
     lines = table.strip().splitlines()
     assert len(lines) == 4 and lines[0].startswith("| model |")
-    assert "`python -m benchmarks.faust --model acscnn" in lines[2]
+    assert "`python -m benchmarks train --model acscnn" in lines[2]
     assert "Xeon" in table or results[0]["machine"]["cpu_model"] in table
     png = tmp_path / "curves.png"
     assert plot_curves(results, str(png)) == 2
@@ -266,10 +282,9 @@ def test_table_and_plot(reference_run, tmp_path):
 
 
 def test_main_job_end_to_end(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.main", "--quick", "--out",
+    proc = subprocess.run([sys.executable, "-m", "benchmarks", "main", "--quick", "--out",
                            str(tmp_path / "main"), "--no-progress", "--threads", "1"],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+                          cwd=REPO, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [line for line in proc.stdout.splitlines() if line.startswith("| ")]
     assert [r.split("|")[1].strip() for r in rows[2:]] == ["acscnn", "gcn"]
@@ -283,10 +298,10 @@ def test_main_job_end_to_end(tmp_path):
 
 def test_flush_denormal_is_recorded_restored_and_kept_on_resume(tmp_path):
     torch.set_flush_denormal(False)
-    assert not harness.flush_denormal_enabled()
+    assert not flush_denormal_enabled()
     res = _run(tmp_path, "run", "--stop-after", "1", model="gcn", epochs=2)
     assert res["config"]["flush_denormal"] == "on"
-    assert not harness.flush_denormal_enabled()  # the caller's state is back
+    assert not flush_denormal_enabled()  # the caller's state is back
     # a checkpoint from before the option existed resumes with denormals kept
     path = tmp_path / "run" / "checkpoint.pt"
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -302,8 +317,8 @@ def test_flush_denormal_probe():
     try:
         if not torch.set_flush_denormal(True):
             pytest.skip("this CPU has no flush-denormal mode")
-        assert harness.flush_denormal_enabled()
+        assert flush_denormal_enabled()
         torch.set_flush_denormal(False)
-        assert not harness.flush_denormal_enabled()
+        assert not flush_denormal_enabled()
     finally:
         torch.set_flush_denormal(False)

@@ -1,6 +1,6 @@
 """Large defective meshes through the ALBO pipeline: time per stage and scaling.
 
-    PYTHONPATH=. python benchmarks/bench_robustness_large.py [--levels 5 6 7]
+    python -m benchmarks speed robustness [--levels 5 6 7]
 
 Each level is a noisy icosphere (level 7: 163,842 vertices, 327,680 faces)
 with defects added: 1% of the faces reversed, zero-area faces, isolated
@@ -65,7 +65,3 @@ def main():
         print(f"{level:>5} {len(pos):>9} {len(face):>9} {t_check:>7.3f} {t_clean:>7.3f} "
               f"{t_dirs:>7.3f} {t_albo:>7.3f}  {ratio}"
               f"   (flipped {int(clean.flipped.sum())}, kept {len(clean.face)} faces)")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """What alpha, H (num_angles) and K cost on a FAUST mesh.
 
-    python benchmarks/cost_vs_hparams.py [--mesh 0] [--threads 1] [--channels 64]
+    python -m benchmarks speed hparams [--mesh 0] [--threads 1] [--channels 64]
                                          [--json cost.json] [--markdown]
 
 Measures, on one FAUST registration (6890 vertices):
@@ -35,9 +35,6 @@ else:
 
 import torch  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 from torch_geometric.data import Data  # noqa: E402
 
@@ -149,7 +146,3 @@ def main(argv=None):
         Path(args.json).write_text(json.dumps(result, indent=1))
     print(markdown(result) if args.markdown else json.dumps(result, indent=1))
     return result
-
-
-if __name__ == "__main__":
-    main()

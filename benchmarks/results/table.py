@@ -1,6 +1,6 @@
 """A markdown table of correspondence results.
 
-    python -m benchmarks.results_table runs/*/result.json [--out results/faust.md]
+    python -m benchmarks table runs/*/result.json [--out results/faust.md]
 
 One row per result JSON: model, dataset, acc@0, acc@0.01, epochs, train wall
 time and time per epoch, parameters, machine (CPU model / GPU, threads), torch
@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Callable, List, Optional, Sequence
 
-from benchmarks.plot_curves import describe, load_results
+from benchmarks.results.curves import describe, load_results
 
 COLUMNS = ["model", "dataset", "acc@0", "acc@0.01", "epochs", "wall time", "s/epoch", "params",
            "machine", "torch", "command"]
@@ -95,9 +95,5 @@ def table_cli(argv: Optional[Sequence[str]], prog: str, description: str,
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    return table_cli(argv, "python -m benchmarks.results_table", __doc__.split("\n\n")[0],
+    return table_cli(argv, "python -m benchmarks table", __doc__.split("\n\n")[0],
                      results_table)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,9 @@
 """Speed and memory of one ACSChebConv layer against the released algorithm and PyG ChebConv.
 
-    PYTHONPATH=. python benchmarks/layer_speed.py                       # FAUST tr_reg_000
-    PYTHONPATH=. python benchmarks/layer_speed.py --synthetic --n 2000 --reps 5
-    PYTHONPATH=. python benchmarks/layer_speed.py --device cuda --out results/layer_speed_cuda.json
-    PYTHONPATH=. python benchmarks/layer_speed.py --threads 1      # on a busy machine (see below)
+    python -m benchmarks speed layer                       # FAUST tr_reg_000
+    python -m benchmarks speed layer --synthetic --n 2000 --reps 5
+    python -m benchmarks speed layer --device cuda --out results/layer_speed_cuda.json
+    python -m benchmarks speed layer --threads 1      # on a busy machine (see below)
 
 On a machine shared with other jobs, two OpenMP threads on two cores stall at
 every barrier whenever another process holds a core (small ops then take
@@ -17,7 +17,7 @@ Methods (all in one process, timed interleaved, medians after warm-up):
 * ``reference`` (only with ``--methods``): :func:`torch_acs.nn.functional.acs_chebyshev_reference`
   (gather/scatter with plain autograd, the layer's previous implementation);
 * ``released``: the released ACSCNN algorithm
-  (:mod:`benchmarks.released_acscnn`: tiled features, one block-diagonal COO
+  (:mod:`benchmarks.speed.released_acscnn`: tiled features, one block-diagonal COO
   operator, all ``T_k`` kept by autograd, one ``Linear(H*C, C)`` per order);
 * ``chebconv_xH``: ``H`` PyG ``ChebConv(C, C, K)`` calls, one per angle, summed;
 * ``chebconv_x1``: one PyG ``ChebConv(C, C, K)``.
@@ -70,18 +70,16 @@ from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
+from benchmarks import REPO  # noqa: E402
 from benchmarks.report import script_command, write_json  # noqa: E402
 from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
-from benchmarks.released_acscnn import ReleasedACSConv, block_operator, load_into_acs  # noqa: E402
+from benchmarks.speed.released_acscnn import ReleasedACSConv, block_operator, load_into_acs  # noqa: E402
 from torch_acs import ACSChebConv, ALBOTransform  # noqa: E402
 from torch_acs.nn import functional as acs_functional  # noqa: E402
 
 FAUST_DEFAULT = Path(os.environ.get("TORCH_ACS_FAUST", REPO.parent / "shared" / "data" / "MPI-FAUST"))
-FAUST_DEFAULT = FAUST_DEFAULT / "training" / "registrations" / "tr_reg_000.ply"
+FAUST_DEFAULT = FAUST_DEFAULT / "training" / "registrations" / "tr_reg_000.ply"  # the data README's layout
 ALL_METHODS = ["acs", "acs_bf16", "reference", "released", "chebconv_xH", "chebconv_x1"]
 DEFAULT_METHODS = ["acs", "acs_bf16", "released", "chebconv_xH", "chebconv_x1"]
 MiB = 2.0 ** 20
@@ -314,10 +312,9 @@ def peak_child(args):
 def peak_memory(args, methods, operator_path):
     out = {}
     for m in methods:
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--_peak-method", m,
+        cmd = [sys.executable, "-m", "benchmarks", "speed", "layer", "--_peak-method", m,
                "--_operator", operator_path] + _forwarded_args(args)
-        env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
         line = [ln for ln in proc.stdout.splitlines() if ln.startswith("PEAK_JSON ")]
         if proc.returncode != 0 or not line:
             out[m] = {"error": (proc.stderr or proc.stdout)[-2000:]}
@@ -356,7 +353,7 @@ def check_equal(problem, tol):
                                   "grad_x": rel_err(grads["acs"], grads[other])}
     # released Linear_k weight grads -> ACS parameter grads
     problem.step("released")
-    from benchmarks.released_acscnn import linear_to_acs
+    from benchmarks.speed.released_acscnn import linear_to_acs
     gw0, gw = linear_to_acs([lin.weight.grad for lin in problem.released.lins], problem.H,
                             problem.c_in, problem.c_out, gradient=True)
     problem.step("acs")
@@ -517,7 +514,3 @@ def main(argv=None):
     write_json(args.out, result)
     print(f"wrote {args.out}")
     return result
-
-
-if __name__ == "__main__":
-    main()

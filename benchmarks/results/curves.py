@@ -1,6 +1,6 @@
 """Plot the Princeton curves of several correspondence results into one PNG.
 
-    python -m benchmarks.plot_curves runs/*/result.json --out results/faust_curves.png
+    python -m benchmarks curves runs/*/result.json --out results/faust_curves.png
 
 Each result JSON is one curve (% of correspondences with normalised geodesic
 error <= r, r in [0, 0.1]); the legend gives the model, epochs, acc@0 and
@@ -120,7 +120,7 @@ def plot_curves(results: Sequence[dict], out: str, title: Optional[str] = None) 
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.plot_curves", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks curves", description=__doc__.split("\n\n")[0])
     p.add_argument("results", nargs="+", help="result JSON files or run folders")
     p.add_argument("--out", default="princeton_curves.png")
     p.add_argument("--title", default=None)
@@ -128,7 +128,3 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     drawn = plot_curves(load_results(args.results), args.out, args.title)
     print(f"{drawn} curve(s) -> {args.out}")
     return 0 if drawn else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

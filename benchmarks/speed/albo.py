@@ -1,8 +1,8 @@
 """Cost of the ALBO precompute (``ALBOTransform``) per mesh, on one core.
 
-    PYTHONPATH=. python benchmarks/albo_speed.py                      # 7K, 28K, 110K
-    PYTHONPATH=. python benchmarks/albo_speed.py --sizes 7k --repeats 11
-    PYTHONPATH=. python benchmarks/albo_speed.py --skip released --out results/albo_speed.json
+    python -m benchmarks speed albo                      # 7K, 28K, 110K
+    python -m benchmarks speed albo --sizes 7k --repeats 11
+    python -m benchmarks speed albo --skip released --out results/albo_speed.json
 
 Meshes: FAUST ``tr_reg_000`` (6,890 vertices) and its 4-to-1 midpoint
 subdivisions (:func:`torch_acs.geometry.primitives.subdivide`: 27,554 and
@@ -49,6 +49,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
+import importlib.util  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -61,10 +62,8 @@ import scipy  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 import scipy.sparse.linalg as spla  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
+from benchmarks import REPO  # noqa: E402
 from benchmarks.report import write_json  # noqa: E402
 from benchmarks.timing import cpu_model  # noqa: E402
 from torch_acs.geometry import albo_operators  # noqa: E402
@@ -188,7 +187,11 @@ def load_previous(rev: str):
             (package / f"{name}.py").write_text(text)
     except (OSError, subprocess.CalledProcessError) as exc:
         return None, f"git show {rev} failed: {getattr(exc, 'stderr', exc)}".strip()
-    sys.path.insert(0, str(tmp))
+    (package / "__init__.py").write_text("")
+    spec = importlib.util.spec_from_file_location("_albo_previous", package / "__init__.py",
+                                                  submodule_search_locations=[str(package)])
+    sys.modules["_albo_previous"] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sys.modules["_albo_previous"])
     module = importlib.import_module("_albo_previous.albo")
     return module.albo_operators, None
 
@@ -315,7 +318,3 @@ def main(argv=None):
     write_json(args.out, result)
     print(f"wrote {args.out}")
     return result
-
-
-if __name__ == "__main__":
-    main()

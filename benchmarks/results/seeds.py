@@ -1,8 +1,8 @@
 """Runs that differ only in their seed, summarised: test accuracy per epoch.
 
-    python -m benchmarks.seed_summary runs/dirs_*_s* [--out results/faust/directions.md]
+    python -m benchmarks seeds runs/dirs_*_s* [--out results/faust/directions.md]
 
-Groups result JSONs (or run folders) by :func:`benchmarks.plot_curves.describe`
+Groups result JSONs (or run folders) by :func:`benchmarks.results.curves.describe`
 and the number of epochs, and writes a markdown table: per group, the seeds,
 the test accuracy at r = 0 after every epoch (mean over seeds, then each seed)
 and the final acc@0 / acc@0.01 as mean and range.
@@ -10,12 +10,11 @@ and the final acc@0 / acc@0.01 as mean and range.
 from __future__ import annotations
 
 import statistics
-import sys
 from collections import defaultdict
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from benchmarks.plot_curves import describe
-from benchmarks.results_table import table_cli
+from benchmarks.results.curves import describe
+from benchmarks.results.table import table_cli
 
 
 def _pct(x: Optional[float]) -> str:
@@ -63,9 +62,5 @@ def summary_table(results: Sequence[dict]) -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    return table_cli(argv, "python -m benchmarks.seed_summary", __doc__.split("\n\n")[0],
+    return table_cli(argv, "python -m benchmarks seeds", __doc__.split("\n\n")[0],
                      summary_table)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

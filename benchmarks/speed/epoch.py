@@ -1,14 +1,14 @@
 """Training time per FAUST epoch of the ACSCNN network: fast layer vs the released algorithm.
 
-    PYTHONPATH=. python benchmarks/train_epoch.py                 # FAUST tr_reg_000, 80 shapes/epoch
-    PYTHONPATH=. python benchmarks/train_epoch.py --steps 3 --bf16 --out results/train_epoch.json
+    python -m benchmarks speed epoch                 # FAUST tr_reg_000, 80 shapes/epoch
+    python -m benchmarks speed epoch --steps 3 --bf16 --out results/train_epoch.json
 
 The network is :class:`torch_acs.models.ACSCNN` (6 x [ACSChebConv(K=16, 8
 angles) -> BatchNorm -> ReLU], width 64, first layer from 1 input channel,
 Linear 64->256, ReLU, Dropout 0.5, Linear 256->6890), trained with
 cross-entropy against the vertex index and Adam (lr 1e-3), one shape per
 batch. The ``released`` variant is the same network with every ACSChebConv
-replaced by :class:`benchmarks.released_acscnn.ReleasedACSConv` (weights mapped,
+replaced by :class:`benchmarks.speed.released_acscnn.ReleasedACSConv` (weights mapped,
 so both start from the same function). Both variants run in this one process,
 their steps interleaved; each step is ``zero_grad``, forward, loss, backward and
 ``Adam.step`` on the same shape (``tr_reg_000``; every FAUST registration has
@@ -23,20 +23,16 @@ import copy
 import os
 import platform
 import statistics
-import sys
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
-from benchmarks.layer_speed import FAUST_DEFAULT, load_operator  # noqa: E402
+from benchmarks import REPO  # noqa: E402
+from benchmarks.speed.layer import FAUST_DEFAULT, load_operator  # noqa: E402
 from benchmarks.report import script_command, write_json  # noqa: E402
 from benchmarks.timing import cpu_model, rotated, timed  # noqa: E402
-from benchmarks.released_acscnn import ReleasedACSConv, ReleasedConvAdapter, load_from_acs  # noqa: E402
+from benchmarks.speed.released_acscnn import ReleasedACSConv, ReleasedConvAdapter, load_from_acs  # noqa: E402
 from torch_acs.models import ACSCNN  # noqa: E402
 
 
@@ -165,7 +161,3 @@ def main(argv=None):
     write_json(args.out, result)
     print(f"wrote {args.out}")
     return result
-
-
-if __name__ == "__main__":
-    main()

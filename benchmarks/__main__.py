@@ -1,0 +1,51 @@
+"""The one entry point of the benchmarks: ``python -m benchmarks <command> ...``.
+
+``python -m benchmarks`` lists the commands; ``python -m benchmarks <command>
+--help`` gives each one's options.  Under torchrun:
+``torchrun --standalone --nproc_per_node=2 -m benchmarks ddp ...``.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Dict, Optional, Sequence, Tuple
+
+#: command -> (module, one-line description)
+COMMANDS: Dict[str, Tuple[str, str]] = {
+    "train": ("benchmarks.train", "train and evaluate one model (any registered dataset/model)"),
+    "main": ("benchmarks.main", "the main job: ACSCNN vs baselines, one complete experiment"),
+    "evaluate": ("benchmarks.evaluate", "score a run's checkpoint on whole or cut test shapes"),
+    "refine": ("benchmarks.refine", "refine saved predictions (PMF, ZoomOut) and re-score"),
+    "ddp": ("benchmarks.ddp", "train with DistributedDataParallel (torchrun)"),
+    "pictures": ("benchmarks.pictures", "kernel, transfer and error pictures"),
+    "table": ("benchmarks.results.table", "markdown table of result files"),
+    "curves": ("benchmarks.results.curves", "plot Princeton curves of result files"),
+    "seeds": ("benchmarks.results.seeds", "per-epoch mean over seeds of result files"),
+    "speed": ("benchmarks.speed", "timings: layer, epoch, albo, hparams, robustness"),
+}
+
+
+def usage() -> str:
+    width = max(map(len, COMMANDS))
+    lines = ["usage: python -m benchmarks <command> [options]   (<command> --help for options)",
+             "", "commands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    rc = module.main(rest)
+    return rc if isinstance(rc, int) else 0  # some commands return their result
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""torch_acs.experiment: configuration, resume policy, registries (unit level;
+whole runs are in test_experiment_runs.py)."""
+import dataclasses
+
+import pytest
+import torch
+
+from torch_acs.experiment import (DATASETS, DatasetSpec, ResumeError, RunConfig, merge_resume,
+                                  register_dataset, train)
+from torch_acs.experiment.cli import command_line, config_argv
+from torch_acs.experiment.config import fields_with_policy, resume_policy
+from torch_acs.models import MODELS, ModelSpec, build_model, register_model
+from torch_acs.models import baselines
+
+
+def test_config_round_trips_and_rejects_unknown_keys():
+    cfg = RunConfig(model="cheb", K=5, epochs=3, out="x", threads=1).resolved()
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg
+    assert RunConfig.from_dict({**cfg.to_dict(), "resume": True, "overwrite": False}) == cfg
+    with pytest.raises(ValueError, match="bogus"):
+        RunConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+
+
+def test_resolved_fills_defaults_from_the_model_registry():
+    cfg = RunConfig(model="spline", epochs=100).resolved()
+    assert cfg.lr == MODELS["spline"].lr == 0.01 and cfg.kernel_size == 5
+    assert cfg.lr_decay_epoch == 61  # PyG's example: 0.001 from epoch 61 of 100
+    assert RunConfig(model="gmm").resolved().kernel_size == 10
+    assert RunConfig(model="gcn").resolved().lr == 1e-3
+    with pytest.raises(ValueError, match="unknown model"):
+        RunConfig(model="resnet").resolved()
+
+
+def test_every_field_states_its_resume_policy():
+    policies = {f.name: resume_policy(f.name) for f in dataclasses.fields(RunConfig)}
+    assert set(policies.values()) == {"fixed", "free", "grow", "decay"}
+    assert policies["epochs"] == "grow" and policies["lr_decay_epoch"] == "decay"
+    assert {"threads", "device", "out", "time_budget"} <= set(fields_with_policy("free"))
+    assert {"model", "hidden", "seed", "alpha", "input"} <= set(fields_with_policy("fixed"))
+
+
+def test_merge_resume_rules():
+    stored = RunConfig(model="gcn", epochs=4, lr_decay_epoch=3, out="o", threads=1).resolved()
+    same, moved = merge_resume(RunConfig(model="gcn", epochs=9, out="o", threads=2),
+                               stored.to_dict(), epochs_done=1)
+    assert same.epochs == 9 and same.threads == 2 and same.lr_decay_epoch == 3 and moved is None
+    _, moved = merge_resume(RunConfig(model="gcn", epochs=4, lr_decay_epoch=5, out="o"),
+                            stored.to_dict(), epochs_done=1)
+    assert moved == (3, 5)
+    with pytest.raises(ResumeError, match="lr_decay_epoch cannot move"):
+        merge_resume(RunConfig(model="gcn", epochs=4, lr_decay_epoch=5, out="o"),
+                     stored.to_dict(), epochs_done=2)
+    with pytest.raises(ResumeError, match="hidden: 64 -> 32"):
+        merge_resume(RunConfig(model="gcn", epochs=4, hidden=32, out="o"), stored.to_dict(), 1)
+
+
+def test_command_line_lists_the_fields_that_differ_from_the_defaults():
+    cfg = RunConfig(model="gcn", K=3, progress=False, train_limit=2)
+    assert config_argv(cfg) == ["--model", "gcn", "--train-limit", "2", "--K", "3",
+                                "--no-progress"]
+    assert command_line(cfg).startswith("python -m benchmarks train --model gcn")
+
+
+def test_a_new_dataset_and_model_plug_in_with_one_entry_each(tmp_path):
+    from torch_acs.experiment.data import _load_synthetic
+
+    def halves(cfg, pre):  # the synthetic set with its test shapes as training shapes too
+        train_, test_, ref, info = _load_synthetic(cfg, pre)
+        return train_ + test_, test_, ref, {**info, "note": "plugged in"}
+
+    class Linear(torch.nn.Module):
+        def __init__(self, in_channels, num_classes, *_, **__):
+            super().__init__()
+            self.lin = torch.nn.Linear(in_channels, num_classes)
+
+        def forward(self, data):
+            return self.lin(data.x)
+
+    register_dataset(DatasetSpec("halves", halves), replace=True)
+    register_model(ModelSpec("linear", lambda i, c, *a, **k: Linear(i, c)), replace=True)
+    try:
+        with pytest.raises(ValueError, match="registered already"):
+            register_model(ModelSpec("gcn", baselines.gcn_net))
+        res = train(RunConfig(model="linear", dataset="halves", input="xyz", epochs=1,
+                              synthetic_vertices=120, synthetic_train=2, synthetic_test=1,
+                              out=str(tmp_path / "run"), threads=1, progress=False,
+                              geodesic_cache=str(tmp_path / "geo")))
+        assert res["complete"] and res["data"]["note"] == "plugged in"
+        assert res["data"]["num_train"] == 3 and res["num_parameters"] == 3 * 120 + 120
+        assert isinstance(build_model("linear", 7, in_channels=3), Linear)
+    finally:
+        DATASETS.pop("halves")
+        MODELS.pop("linear")
