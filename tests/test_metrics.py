@@ -218,3 +218,32 @@ def test_faust_left_right_flip_is_penalised(faust_geodesics):
     result = princeton_curve(flip, np.arange(6890), geo)
     assert result['acc_0'] < 0.05
     assert result['curve'][-1] < 0.5
+
+
+def test_unlabelled_targets_are_left_out():
+    """target == -1 (no ground truth) counts in no rate and no mean, whatever pred says."""
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(30, 3))
+    matrix = np.linalg.norm(points[:, None] - points[None], axis=2)  # a metric, zero diagonal
+    target = rng.integers(0, 30, size=(2, 50))
+    pred = np.where(rng.random((2, 50)) < 0.4, target, rng.integers(0, 30, size=(2, 50)))
+    target[:, ::3] = -1
+    pred[0, ::6] = -1  # predictions at unlabelled vertices may be anything
+    labelled = target != -1
+    expected = matrix[pred[labelled], target[labelled]] / 2.0
+    errors = geodesic_errors(pred, target, matrix, normalise=2.0)
+    np.testing.assert_allclose(errors, expected)
+    thresholds = np.linspace(0, 1.5, 7)
+    result = princeton_curve(torch.from_numpy(pred), torch.from_numpy(target), matrix,
+                             normalise=2.0, thresholds=thresholds)
+    np.testing.assert_allclose(result['curve'], [np.mean(expected <= r) for r in thresholds])
+    assert result['num_labelled'] == labelled.sum() == expected.size
+    assert result['acc_0'] == pytest.approx(np.mean(pred[labelled] == target[labelled]))
+    assert result['acc_0.01'] == pytest.approx(np.mean(expected <= 0.01))
+    assert result['mean_error'] == pytest.approx(expected.mean())
+    with pytest.raises(ValueError, match='no labelled'):
+        princeton_curve(pred, np.full_like(target, -1), matrix, normalise=None)
+    with pytest.raises(IndexError):  # -1 is the only marker; other negatives are errors
+        princeton_curve(pred, np.where(labelled, target, -2), matrix, normalise=None)
+    with pytest.raises(IndexError):  # a labelled vertex needs a real prediction
+        princeton_curve(np.where(labelled, -1, pred), target, matrix, normalise=None)

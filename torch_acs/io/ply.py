@@ -1,10 +1,21 @@
-"""A small PLY reader (ASCII and binary, triangles and polygons) in numpy."""
+"""A small PLY reader (ASCII, binary little- and big-endian) in numpy.
+
+Any elements and properties are parsed (so files with normals, colours,
+per-face attributes or extra elements read fine); ``vertex`` (``x y z``) and
+``face`` (the list property ``vertex_indices`` or ``vertex_index``, else the
+element's first list property) are kept.  Binary elements whose lists all
+have one length are read in one :func:`numpy.frombuffer`; other binary
+elements (e.g. triangles mixed with quads) row by row.  Data after the last
+element is ignored; data missing before it is a :class:`PLYError`.
+"""
 from __future__ import annotations
 
-import os
-from typing import BinaryIO, Tuple
+import struct
+from typing import Dict, List, Tuple
 
 import numpy as np
+
+from torch_acs.io.common import MeshFormatError, PathLike, check_positions, polygons_to_triangles
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -12,124 +23,212 @@ _TYPES = {
     "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }
+_STRUCT = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "f4": "f", "f8": "d"}
 
 
-class PLYError(ValueError):
-    pass
+class PLYError(MeshFormatError):
+    """A PLY file that cannot be read (a :class:`MeshFormatError`)."""
 
 
-def _parse_header(stream: BinaryIO, name: str):
+class _Property:
+    def __init__(self, name: str, kind: str, count_type: str = None):
+        self.name, self.kind, self.count_type = name, kind, count_type
+
+    @property
+    def is_list(self) -> bool:
+        return self.count_type is not None
+
+
+def _type(path, word: str) -> str:
+    if word not in _TYPES:
+        raise PLYError(path, f"unknown PLY property type {word!r}")
+    return _TYPES[word]
+
+
+def _parse_header(stream, path):
     if stream.readline().strip() != b"ply":
-        raise PLYError(f"{name}: not a PLY file (no 'ply' magic line)")
+        raise PLYError(path, "not a PLY file (no 'ply' magic line)" if stream.tell() else
+                       "empty file")
     fmt, elements = None, []
     while True:
         line = stream.readline()
         if not line:
-            raise PLYError(f"{name}: header has no 'end_header'")
+            raise PLYError(path, "truncated header (no 'end_header')")
         words = line.decode("ascii", "replace").split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
-        if words[0] == "format":
-            fmt = words[1]
-        elif words[0] == "element":
-            elements.append((words[1], int(words[2]), []))
-        elif words[0] == "property":
-            if not elements:
-                raise PLYError(f"{name}: property before any element")
-            if words[1] == "list":
-                elements[-1][2].append((words[4], ("list", words[2], words[3])))
-            else:
-                elements[-1][2].append((words[2], words[1]))
-        elif words[0] == "end_header":
-            break
+        try:
+            if words[0] == "format":
+                fmt = words[1]
+            elif words[0] == "element":
+                elements.append((words[1], int(words[2]), []))
+            elif words[0] == "property":
+                if not elements:
+                    raise PLYError(path, "property before any element")
+                if words[1] == "list":
+                    elements[-1][2].append(_Property(words[4], _type(path, words[3]),
+                                                     _type(path, words[2])))
+                else:
+                    elements[-1][2].append(_Property(words[2], _type(path, words[1])))
+            elif words[0] == "end_header":
+                break
+        except (IndexError, ValueError) as error:
+            if isinstance(error, PLYError):
+                raise
+            raise PLYError(path, f"bad header line {line.strip()[:60]!r}") from None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise PLYError(f"{name}: unsupported PLY format {fmt!r}")
+        raise PLYError(path, f"unsupported PLY format {fmt!r}")
     return fmt, elements
 
 
-def _read_binary(stream, fmt, elements, name):
+def _read_binary(buffer: bytes, fmt: str, elements, path) -> Dict[str, Dict[str, object]]:
     end = "<" if fmt == "binary_little_endian" else ">"
-    out = {}
-    for el_name, count, props in elements:
-        if all(not isinstance(t, tuple) for _, t in props):
-            dtype = np.dtype([(p, end + _TYPES[t]) for p, t in props])
-            data = np.frombuffer(stream.read(dtype.itemsize * count), dtype=dtype, count=count)
-            out[el_name] = data
-            continue
-        if len(props) == 1 and isinstance(props[0][1], tuple):
-            # A single list property (faces): try the fast fixed-length path.
-            _, ct, it = props[0][1]
-            cdt, idt = np.dtype(end + _TYPES[ct]), np.dtype(end + _TYPES[it])
-            first = stream.read(cdt.itemsize)
-            if len(first) < cdt.itemsize:
-                raise PLYError(f"{name}: truncated {el_name} data")
-            k = int(np.frombuffer(first, cdt)[0])
-            row = np.dtype([("n", cdt), ("v", idt, (k,))])
-            rest = stream.read(row.itemsize * count - cdt.itemsize)
-            buf = first + rest
-            if len(buf) == row.itemsize * count:
-                rows = np.frombuffer(buf, dtype=row)
-                if np.all(rows["n"] == k):
-                    out[el_name] = {props[0][0]: rows["v"].astype(np.int64)}
-                    continue
-            raise PLYError(f"{name}: mixed polygon sizes in binary PLY are not supported")
-        raise PLYError(f"{name}: element {el_name!r} mixes list and scalar properties")
+    offset, out = 0, {}
+    for name, count, props in elements:
+        lists = [p for p in props if p.is_list]
+        if count and lists:
+            # Read the first row's list lengths, assume them for every row, check.
+            cursor, lengths = offset, {}
+            for p in props:
+                if p.is_list:
+                    size = np.dtype(p.count_type).itemsize
+                    if cursor + size > len(buffer):
+                        raise PLYError(path, f"truncated {name!r} data")
+                    lengths[p.name] = int(np.frombuffer(buffer, end + p.count_type, 1, cursor)[0])
+                    cursor += size + lengths[p.name] * np.dtype(p.kind).itemsize
+                else:
+                    cursor += np.dtype(p.kind).itemsize
+        else:
+            lengths = {p.name: 0 for p in lists}
+        fields = []
+        for p in props:
+            if p.is_list:
+                fields.append((p.name + "#n", end + p.count_type))
+                fields.append((p.name, end + p.kind, (lengths[p.name],)))
+            else:
+                fields.append((p.name, end + p.kind))
+        row = np.dtype(fields)
+        rows = None
+        if offset + row.itemsize * count <= len(buffer):
+            rows = np.frombuffer(buffer, row, count, offset)
+            if any(np.any(rows[p.name + "#n"] != lengths[p.name]) for p in lists):
+                rows = None
+            else:
+                offset += row.itemsize * count
+                out[name] = {p.name: rows[p.name] for p in props}
+        if rows is None:
+            if not lists:
+                raise PLYError(path, f"truncated {name!r} data: {count} rows declared, "
+                               f"{(len(buffer) - offset) // max(row.itemsize, 1)} present")
+            out[name], offset = _binary_rows(buffer, offset, end, name, count, props, path)
     return out
 
 
-def _read_ascii(stream, elements, name):
-    tokens = stream.read().split()
+def _binary_rows(buffer, offset, end, name, count, props, path):
+    """Row-by-row reading of an element with lists of varying length."""
+    columns: Dict[str, List] = {p.name: [] for p in props}
+    try:
+        for _ in range(count):
+            for p in props:
+                if p.is_list:
+                    (n,) = struct.unpack_from(end + _STRUCT[p.count_type], buffer, offset)
+                    offset += np.dtype(p.count_type).itemsize
+                    values = struct.unpack_from(f"{end}{n}{_STRUCT[p.kind]}", buffer, offset)
+                    offset += n * np.dtype(p.kind).itemsize
+                    columns[p.name].append(values)
+                else:
+                    (value,) = struct.unpack_from(end + _STRUCT[p.kind], buffer, offset)
+                    offset += np.dtype(p.kind).itemsize
+                    columns[p.name].append(value)
+    except struct.error:
+        raise PLYError(path, f"truncated {name!r} data") from None
+    return columns, offset
+
+
+def _read_ascii(buffer: bytes, elements, path) -> Dict[str, Dict[str, object]]:
+    tokens = buffer.split()
     pos, out = 0, {}
-    for el_name, count, props in elements:
-        if all(not isinstance(t, tuple) for _, t in props):
+    for name, count, props in elements:
+        if not any(p.is_list for p in props):
             width = len(props)
-            vals = np.array(tokens[pos:pos + width * count], dtype=np.float64)
-            if vals.size != width * count:
-                raise PLYError(f"{name}: truncated {el_name} data")
-            vals = vals.reshape(count, width)
+            if pos + width * count > len(tokens):
+                raise PLYError(path, f"truncated {name!r} data")
+            try:
+                values = np.array(tokens[pos:pos + width * count], dtype=np.float64)
+            except ValueError:
+                raise PLYError(path, f"{name!r} data holds something other than numbers") from None
+            values = values.reshape(count, width)
             pos += width * count
-            out[el_name] = {p: vals[:, i] for i, (p, _) in enumerate(props)}
-        else:
-            rows = []
+            out[name] = {p.name: values[:, i] for i, p in enumerate(props)}
+            continue
+        columns: Dict[str, List] = {p.name: [] for p in props}
+        try:
             for _ in range(count):
-                k = int(tokens[pos])
-                rows.append([int(t) for t in tokens[pos + 1:pos + 1 + k]])
-                pos += 1 + k
-            out[el_name] = {props[0][0]: rows}
+                for p in props:
+                    if p.is_list:
+                        n = int(tokens[pos])
+                        if pos + 1 + n > len(tokens):
+                            raise IndexError
+                        cast = float if p.kind.startswith("f") else int
+                        columns[p.name].append([cast(t) for t in tokens[pos + 1:pos + 1 + n]])
+                        pos += 1 + n
+                    else:
+                        columns[p.name].append(float(tokens[pos]))
+                        pos += 1
+        except IndexError:
+            raise PLYError(path, f"truncated {name!r} data") from None
+        except ValueError:
+            raise PLYError(path, f"{name!r} data holds something other than numbers") from None
+        out[name] = columns
     return out
 
 
-def _triangulate(polys) -> np.ndarray:
-    tris = []
-    for poly in polys:
-        poly = list(poly)
-        if len(poly) < 3:
-            raise PLYError(f"face with {len(poly)} vertices")
-        tris.extend([poly[0], poly[i], poly[i + 1]] for i in range(1, len(poly) - 1))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-
-
-def read_ply(path: str | os.PathLike) -> Tuple[np.ndarray, np.ndarray]:
-    """Read a triangle mesh: ``pos [N, 3] float64`` and ``face [F, 3] int64``.
-
-    Polygons are fan-triangulated.
-    """
-    name = os.fspath(path)
+def read_ply_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pos [N, 3] float64, sizes [F], flat [sum(sizes)])``: the vertices and
+    the faces as polygon sizes and concatenated 0-based indices."""
     with open(path, "rb") as stream:
-        fmt, elements = _parse_header(stream, name)
-        data = (_read_ascii(stream, elements, name) if fmt == "ascii"
-                else _read_binary(stream, fmt, elements, name))
+        fmt, elements = _parse_header(stream, path)
+        buffer = stream.read()
+    data = (_read_ascii(buffer, elements, path) if fmt == "ascii"
+            else _read_binary(buffer, fmt, elements, path))
     if "vertex" not in data:
-        raise PLYError(f"{name}: no vertex element")
-    v = data["vertex"]
-    pos = np.stack([np.asarray(v[c], dtype=np.float64) for c in "xyz"], axis=1)
-    face = np.zeros((0, 3), dtype=np.int64)
+        raise PLYError(path, "no vertex element")
+    vertex = data["vertex"]
+    missing = [c for c in "xyz" if c not in vertex]
+    if missing:
+        raise PLYError(path, f"vertex element lacks {', '.join(missing)}")
+    pos = np.stack([np.asarray(vertex[c], dtype=np.float64) for c in "xyz"], axis=1)
+    sizes, flat = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     if "face" in data:
-        f = data["face"]
-        key = "vertex_indices" if "vertex_indices" in f.keys() else list(f.keys())[0]
-        polys = f[key]
-        if isinstance(polys, np.ndarray) and polys.ndim == 2:
-            face = polys if polys.shape[1] == 3 else _triangulate(polys)
+        face_props = next(props for name, _, props in elements if name == "face")
+        names = [p.name for p in face_props if p.is_list]
+        if not names:
+            raise PLYError(path, "face element has no list property of vertex indices")
+        key = next((n for n in ("vertex_indices", "vertex_index") if n in names), names[0])
+        polys = data["face"][key]
+        if isinstance(polys, np.ndarray):  # [F, k] from the one-length path
+            sizes = np.full(polys.shape[0], polys.shape[1], dtype=np.int64)
+            flat = polys.astype(np.int64).ravel()
         else:
-            face = _triangulate(polys)
-    return pos, face
+            sizes = np.fromiter((len(p) for p in polys), dtype=np.int64, count=len(polys))
+            flat = np.fromiter((v for p in polys for v in p), dtype=np.int64,
+                               count=int(sizes.sum()))
+    return pos, sizes, flat
+
+
+def read_ply(path: PathLike, polygons: str = "fan",
+             degenerate: str = "error") -> Tuple[np.ndarray, np.ndarray]:
+    """Read a mesh: ``pos [N, 3] float64`` and ``face [F, 3] int64`` (numpy).
+
+    Polygons are fan-triangulated by default (see
+    :func:`torch_acs.io.common.polygons_to_triangles` for ``polygons`` and
+    ``degenerate``); a file without faces gives ``face`` of shape ``[0, 3]``.
+    :func:`torch_acs.io.read_mesh` gives a :class:`~torch_geometric.data.Data`.
+
+    Raises:
+        PLYError: (a :class:`MeshFormatError`) for a malformed file,
+            out-of-range indices or degenerate faces.
+    """
+    pos, sizes, flat = read_ply_polygons(path)
+    pos = check_positions(path, pos)
+    return pos, polygons_to_triangles(path, sizes, flat, len(pos), polygons, degenerate)

@@ -85,27 +85,43 @@ def normalisation_scale(geodesic: Union[GeodesicDistances, ArrayLike],
 def geodesic_errors(pred: ArrayLike, target: ArrayLike,
                     geodesic: Union[GeodesicDistances, ArrayLike],
                     normalise: Union[str, float, None] = 'sqrt_area') -> np.ndarray:
-    """Normalised geodesic error of every correspondence, ``[M]`` float64.
+    """Normalised geodesic error of every labelled correspondence, ``[M]`` float64.
+
+    Correspondences whose target is ``-1`` (an unlabelled vertex, e.g. of a
+    remeshed shape, see :class:`~torch_acs.datasets.FAUSTRemeshed`) are left
+    out, whatever their prediction: ``M`` is the number of targets that are
+    not ``-1``, and the errors keep the order of those targets (flattened).
 
     Args:
         pred (LongTensor or array): Predicted vertex indices on the reference,
             any shape (e.g. ``[N]`` for one shape or ``[B, N]``).
-        target (LongTensor or array): True vertex indices, same shape.
+        target (LongTensor or array): True vertex indices, same shape;
+            ``-1`` marks a vertex without ground truth.
         geodesic: :class:`GeodesicDistances` of the reference (or its matrix).
         normalise: See :func:`normalisation_scale`.
+
+    Raises:
+        ValueError: for no correspondences, or none labelled.
+        IndexError: for a labelled target or its prediction outside the
+            reference's vertices (any other negative target included).
     """
     pred, target = _indices(pred), _indices(target)
     if pred.shape != target.shape:
         raise ValueError(f'pred and target differ in size: {pred.size} vs {target.size}')
     if pred.size == 0:
         raise ValueError('no correspondences given')
+    labelled = target != -1
+    if not labelled.any():
+        raise ValueError('no labelled correspondences: every target is -1')
+    pred, target = pred[labelled], target[labelled]
     matrix = geodesic.matrix if isinstance(geodesic, GeodesicDistances) else geodesic
     if isinstance(matrix, torch.Tensor):
         matrix = matrix.detach().cpu().numpy()
     num_nodes = matrix.shape[0]
     lowest, highest = min(pred.min(), target.min()), max(pred.max(), target.max())
     if lowest < 0 or highest >= num_nodes:
-        raise IndexError(f'vertex indices must lie in [0, {num_nodes})')
+        raise IndexError(f'vertex indices must lie in [0, {num_nodes}) (-1 only as a target, '
+                         f'for unlabelled vertices)')
     distances = np.asarray(matrix[pred, target], dtype=np.float64)
     distances[pred == target] = 0.0  # exact hits are exact, whatever the solver's diagonal
     return distances / normalisation_scale(geodesic, normalise)
@@ -121,7 +137,9 @@ def princeton_curve(pred: ArrayLike, target: ArrayLike,
         pred (LongTensor or array): Predicted vertex indices on the reference
             shape, any shape; several query shapes may be stacked or
             concatenated, every correspondence counts once.
-        target (LongTensor or array): True vertex indices, same shape.
+        target (LongTensor or array): True vertex indices, same shape;
+            ``-1`` marks an unlabelled vertex, left out of every rate and
+            mean (see :func:`geodesic_errors`).
         geodesic (GeodesicDistances): Geodesic distances of the reference
             shape (a bare ``[N, N]`` matrix works with ``normalise`` set to
             ``'diameter'``, a number or :obj:`None`).
@@ -132,7 +150,8 @@ def princeton_curve(pred: ArrayLike, target: ArrayLike,
 
     Returns:
         dict with ``'thresholds'`` ``[T]``, ``'curve'`` ``[T]`` (fraction of
-        correspondences with error :math:`\le r`), ``'errors'`` ``[M]``,
+        labelled correspondences with error :math:`\le r`), ``'errors'``
+        ``[M]`` (labelled ones only), ``'num_labelled'`` (``M``),
         ``'acc_0'`` (exact hits), ``'acc_0.01'`` (error :math:`\le 0.01`),
         ``'mean_error'`` and ``'scale'`` (the normalising length).
     """
@@ -147,6 +166,7 @@ def princeton_curve(pred: ArrayLike, target: ArrayLike,
         'thresholds': thresholds,
         'curve': curve,
         'errors': errors,
+        'num_labelled': int(errors.size),
         'acc_0': float(np.mean(errors <= 0.0)),
         'acc_0.01': float(np.mean(errors <= 0.01)),
         'mean_error': float(errors.mean()),

@@ -1,0 +1,182 @@
+"""MeshCorrespondenceFolder on small mesh sets generated in tmp_path."""
+import json
+import os
+import struct
+
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Data
+from torch_geometric.transforms import Center
+
+from torch_acs.datasets import MeshCorrespondenceFolder, read_labels
+
+# Reference: a square pyramid, 5 vertices.
+REF_POS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1]], dtype=np.float32)
+REF_FACE = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+
+
+def write_off(path, pos, face):
+    lines = ['OFF', f'{len(pos)} {len(face)} 0'] + [' '.join(f'{v:g}' for v in p) for p in pos]
+    path.write_text('\n'.join(lines + [f'3 {a} {b} {c}' for a, b, c in face]) + '\n')
+
+
+def write_obj(path, pos, face):
+    path.write_text(''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in pos)
+                    + ''.join(f'f {a + 1} {b + 1} {c + 1}\n' for a, b, c in face))
+
+
+def write_ply(path, pos, face):
+    header = (f'ply\nformat binary_little_endian 1.0\nelement vertex {len(pos)}\n'
+              'property float x\nproperty float y\nproperty float z\n'
+              f'element face {len(face)}\nproperty list uchar int vertex_indices\nend_header\n')
+    body = np.asarray(pos, '<f4').tobytes() + b''.join(struct.pack('<B3i', 3, *f) for f in face)
+    path.write_bytes(header.encode() + body)
+
+
+@pytest.fixture
+def folder(tmp_path):
+    """reference.off (identity labels by file), a remeshed 6-vertex shape in OBJ with
+    one unlabelled vertex, a reordered copy in PLY with text labels."""
+    root = tmp_path / 'shapes'
+    root.mkdir()
+    write_off(root / 'reference.off', REF_POS, REF_FACE)
+    np.save(root / 'reference.labels.npy', np.arange(5))
+    # 'split': vertex 5 added in the middle of the base, unlabelled.
+    pos = np.vstack([REF_POS, [[0.5, 0.5, 0]]]) * 2
+    face = np.array([[0, 5, 1], [1, 5, 2], [2, 5, 3], [3, 5, 0], [0, 1, 4], [1, 2, 4],
+                     [2, 3, 4], [3, 0, 4]])
+    write_obj(root / 'split.obj', pos, face)
+    np.save(root / 'split.labels.npy', np.array([0, 1, 2, 3, 4, -1], dtype=np.int32))
+    # 'shuffled': the reference with vertices permuted.
+    perm = np.array([4, 2, 0, 3, 1])
+    inverse = np.argsort(perm)
+    write_ply(root / 'shuffled.ply', REF_POS[perm], inverse[REF_FACE])
+    (root / 'shuffled.labels.txt').write_text('# reference vertex per vertex\n'
+                                             + '\n'.join(map(str, perm)) + '\n')
+    (root / 'notes.md').write_text('not a mesh')
+    return root
+
+
+def test_examples_labels_and_reference(folder, tmp_path):
+    dataset = MeshCorrespondenceFolder(folder, folder / 'reference.off',
+                                       processed_dir=tmp_path / 'cache', log=False)
+    assert dataset.names == ['reference', 'shuffled', 'split']
+    assert dataset.num_classes == 5 and dataset.reference.pos.shape == (5, 3)
+    reference, shuffled, split = dataset[0], dataset[1], dataset[2]
+    assert torch.equal(reference.y, torch.arange(5))
+    np.testing.assert_array_equal(shuffled.y.numpy(), [4, 2, 0, 3, 1])
+    np.testing.assert_array_equal(split.y.numpy(), [0, 1, 2, 3, 4, -1])
+    assert split.y.dtype == torch.long and split.pos.shape == (6, 3)
+    # Labels point at the same place: positions agree up to each shape's scale.
+    np.testing.assert_array_equal(shuffled.pos.numpy(), REF_POS[shuffled.y.numpy()])
+    np.testing.assert_array_equal(split.pos[:5].numpy() / 2, REF_POS)
+    assert split.face.shape == (3, 8)
+
+
+def test_splits_json_callable_and_mapping(folder, tmp_path):
+    (folder / 'splits.json').write_text(json.dumps({'train': ['split.obj', 'reference'],
+                                                    'test': ['shuffled']}))
+    kwargs = dict(reference=folder / 'reference.off', processed_dir=tmp_path, log=False)
+    train = MeshCorrespondenceFolder(folder, split='train', **kwargs)
+    test = MeshCorrespondenceFolder(folder, split='test', **kwargs)
+    assert train.names == ['reference', 'split'] and test.names == ['shuffled']
+    odd = MeshCorrespondenceFolder(folder, split='odd', log=False, processed_dir=tmp_path,
+                                   reference=folder / 'reference.off',
+                                   splits=lambda name: 'odd' if name.startswith('s') else None)
+    assert odd.names == ['shuffled', 'split']
+    mapped = MeshCorrespondenceFolder(folder, split='val', splits={'val': ['split']}, **kwargs)
+    assert mapped.names == ['split']
+    with pytest.raises(ValueError, match=r"splits.json: no split 'val'"):
+        MeshCorrespondenceFolder(folder, split='val', **kwargs)
+    (folder / 'splits.json').write_text(json.dumps({'train': ['ghost']}))
+    with pytest.raises(ValueError, match=r"splits.json: split 'train' lists 'ghost'"):
+        MeshCorrespondenceFolder(folder, split='train', **kwargs)
+    os.remove(folder / 'splits.json')
+    with pytest.raises(FileNotFoundError, match='splits.json'):
+        MeshCorrespondenceFolder(folder, split='train', **kwargs)
+
+
+def test_label_validation_names_the_file(folder, tmp_path):
+    kwargs = dict(reference=folder / 'reference.off', processed_dir=tmp_path, log=False)
+    np.save(folder / 'split.labels.npy', np.arange(5))
+    with pytest.raises(ValueError, match=r'split\.labels\.npy: 5 labels for the 6 vertices of '
+                                         r'split\.obj'):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    np.save(folder / 'split.labels.npy', np.array([0, 1, 2, 3, 5, -1]))
+    with pytest.raises(ValueError, match=r'split\.labels\.npy: label 5 \(vertex 4\) outside '
+                                         r'\[-1, 5\)'):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    np.save(folder / 'split.labels.npy', np.array([0, 1, 2, 3, -2, -1]))
+    with pytest.raises(ValueError, match=r'label -2 \(vertex 4\)'):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    np.save(folder / 'split.labels.npy', np.zeros(6))
+    with pytest.raises(ValueError, match=r'split\.labels\.npy: labels must be a 1-D integer'):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    os.remove(folder / 'split.labels.npy')
+    (folder / 'shuffled.labels.txt').write_text('4 2 zero 3 1\n')
+    with pytest.raises(ValueError, match=r"shuffled\.labels\.txt: labels must be integers, "
+                                         r"found 'zero'"):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    (folder / 'shuffled.labels.txt').write_text('4 2 0 3 1\n')
+    np.save(folder / 'shuffled.labels.npy', np.array([4, 2, 0, 3, 1]))
+    with pytest.raises(ValueError, match='both shuffled.labels.npy and shuffled.labels.txt'):
+        MeshCorrespondenceFolder(folder, **kwargs)
+
+
+def test_missing_labels_rule(folder, tmp_path):
+    kwargs = dict(reference=folder / 'reference.off', processed_dir=tmp_path, log=False)
+    os.remove(folder / 'reference.labels.npy')
+    with pytest.raises(FileNotFoundError, match=r"reference\.off: no label file.*"
+                                                r"missing_labels='identity'"):
+        MeshCorrespondenceFolder(folder, **kwargs)
+    dataset = MeshCorrespondenceFolder(folder, missing_labels='identity', **kwargs)
+    assert torch.equal(dataset[0].y, torch.arange(5))
+    os.remove(folder / 'split.labels.npy')
+    with pytest.raises(ValueError, match=r"split\.obj: no label file, and identity labels need "
+                                         r"the reference's vertex count \(5\), not 6"):
+        MeshCorrespondenceFolder(folder, missing_labels='identity', **kwargs)
+
+
+def test_reference_as_data_cache_and_pre_transform(folder, tmp_path):
+    reference = Data(pos=torch.from_numpy(REF_POS), face=torch.from_numpy(REF_FACE.T.copy()))
+    kwargs = dict(root=folder, reference=reference, log=False)
+    dataset = MeshCorrespondenceFolder(pre_transform=Center(), **kwargs)
+    assert dataset.processed_dir == str(folder / 'processed')  # a writable folder
+    np.testing.assert_allclose(dataset[1].pos.mean(0).numpy(), 0, atol=1e-6)
+    again = MeshCorrespondenceFolder(pre_transform=Center(), **kwargs)
+    assert again.processed_path == dataset.processed_path
+    assert MeshCorrespondenceFolder(**kwargs).processed_path != dataset.processed_path
+    # Editing a label file changes the cache key: the new labels are read.
+    np.save(folder / 'split.labels.npy', np.array([0, 1, 2, 3, -1, -1]))
+    edited = MeshCorrespondenceFolder(pre_transform=Center(), **kwargs)
+    assert edited.processed_path != dataset.processed_path
+    np.testing.assert_array_equal(edited[2].y.numpy(), [0, 1, 2, 3, -1, -1])
+    # A different reference is another cache too.
+    other = Data(pos=torch.from_numpy(REF_POS * 2), face=reference.face)
+    assert (MeshCorrespondenceFolder(folder, other, pre_transform=Center(), log=False).processed_path
+            != edited.processed_path)
+
+
+def test_folder_errors(tmp_path):
+    root = tmp_path / 'empty'
+    root.mkdir()
+    write_off(tmp_path / 'ref.off', REF_POS, REF_FACE)
+    with pytest.raises(RuntimeError, match='no meshes'):
+        MeshCorrespondenceFolder(root, tmp_path / 'ref.off', log=False)
+    with pytest.raises(FileNotFoundError, match='not a folder'):
+        MeshCorrespondenceFolder(tmp_path / 'nowhere', tmp_path / 'ref.off', log=False)
+    write_off(root / 'a.off', REF_POS, REF_FACE)
+    write_obj(root / 'a.obj', REF_POS, REF_FACE)
+    with pytest.raises(ValueError, match=r"two mesh files named 'a'"):
+        MeshCorrespondenceFolder(root, tmp_path / 'ref.off', log=False)
+    with pytest.raises(ValueError, match='missing_labels'):
+        MeshCorrespondenceFolder(root, tmp_path / 'ref.off', missing_labels='zero')
+
+
+def test_read_labels_formats(tmp_path):
+    (tmp_path / 'a.labels.txt').write_text('1\n-1\n  7 8\n# done\n')
+    np.testing.assert_array_equal(read_labels(tmp_path / 'a.labels.txt'), [1, -1, 7, 8])
+    np.save(tmp_path / 'b.labels.npy', np.array([3, -1], dtype=np.int16))
+    labels = read_labels(tmp_path / 'b.labels.npy')
+    assert labels.dtype == np.int64 and labels.tolist() == [3, -1]

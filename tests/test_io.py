@@ -1,0 +1,295 @@
+"""torch_acs.io: read_mesh for OFF / OBJ / PLY, against small files written by hand."""
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torch_acs.io import MeshFormatError, PLYError, read_mesh, read_ply
+
+SHARED = Path(__file__).resolve().parents[2] / 'shared' / 'data'
+
+# A unit square split into two triangles plus an apex: 5 vertices.
+POS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1.25]], dtype=np.float32)
+TRIS = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+
+
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_bytes(text.encode() if isinstance(text, str) else text)
+    return path
+
+
+def check(data, pos, face):
+    assert data.pos.dtype == torch.float32 and data.face.dtype == torch.long
+    np.testing.assert_array_equal(data.pos.numpy(), np.asarray(pos, dtype=np.float32))
+    np.testing.assert_array_equal(data.face.numpy(), np.asarray(face).T)
+    assert set(data.keys()) == {'pos', 'face'}
+
+
+def raises_for(path, match, **kwargs):
+    """read_mesh raises MeshFormatError with the file's path and ``match`` in the message."""
+    with pytest.raises(MeshFormatError, match=re.escape(str(path)) + '.*' + match) as info:
+        read_mesh(path, **kwargs)
+    assert info.value.path == str(path)
+    return info.value
+
+
+def vertex_lines(extra=lambda i: ''):
+    return ''.join(f'{x:g} {y:g} {z:g}{extra(i)}\n' for i, (x, y, z) in enumerate(POS))
+
+
+# ------------------------------------------------------------------------------ OFF
+
+def test_off_plain_with_comments_and_blank_lines(tmp_path):
+    text = ('OFF\n# a comment\n\n5 4 0\n' + vertex_lines() + '\n'
+            + ''.join(f'3 {a} {b} {c}  # face\n' for a, b, c in TRIS))
+    check(read_mesh(write(tmp_path, 'plain.off', text)), POS, TRIS)
+
+
+def test_off_counts_on_keyword_line_and_keyword_optional(tmp_path):
+    faces = ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    check(read_mesh(write(tmp_path, 'a.off', 'OFF 5 4 0\n' + vertex_lines() + faces)), POS, TRIS)
+    check(read_mesh(write(tmp_path, 'b.off', '5 4 0\n' + vertex_lines() + faces)), POS, TRIS)
+
+
+@pytest.mark.parametrize('keyword, extra', [
+    ('NOFF', lambda i: ' 0 0 1'),
+    ('COFF', lambda i: f' {i * 40} 0 255 255'),
+    ('CNOFF', lambda i: ' 0.5 0.5 0.5 1 0 0 1'),  # colour and normal columns
+    ('STOFF', lambda i: ' 0.25 0.75'),
+])
+def test_off_variants_ignore_extra_vertex_columns(tmp_path, keyword, extra):
+    text = f'{keyword}\n5 4 0\n' + vertex_lines(extra) + ''.join(
+        f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    check(read_mesh(write(tmp_path, f'{keyword}.off', text)), POS, TRIS)
+
+
+def test_off_face_colour_columns(tmp_path):
+    ints = ''.join(f'3 {a} {b} {c} 255 0 {k}\n' for k, (a, b, c) in enumerate(TRIS))
+    check(read_mesh(write(tmp_path, 'int.off', 'OFF\n5 4 0\n' + vertex_lines() + ints)), POS, TRIS)
+    # Float colours, and only on some faces.
+    mixed = ''.join(f'3 {a} {b} {c}' + (' 0.5 0.25 1.0 1.0' if k % 2 else '') + '\n'
+                    for k, (a, b, c) in enumerate(TRIS))
+    check(read_mesh(write(tmp_path, 'float.off', 'OFF\n5 4 0\n' + vertex_lines() + mixed)),
+          POS, TRIS)
+
+
+def test_off_quads_fan_and_polygon_rules(tmp_path):
+    text = 'OFF\n5 3 0\n' + vertex_lines() + '4 0 1 2 3\n3 0 1 4\n3 2 3 4\n'
+    path = write(tmp_path, 'quad.off', text)
+    check(read_mesh(path), POS, [[0, 1, 2], [0, 2, 3], [0, 1, 4], [2, 3, 4]])
+    raises_for(path, r'1 face\(s\) with more than 3 vertices.*\[0\]', polygons='error')
+    pentagon = write(tmp_path, 'pent.off', 'OFF\n5 1 0\n' + vertex_lines() + '5 0 1 2 3 4\n')
+    raises_for(pentagon, r"more than 4 vertices \(up to 5\).*polygons='fan'")
+    check(read_mesh(pentagon, polygons='fan'), POS, [[0, 1, 2], [0, 2, 3], [0, 3, 4]])
+
+
+def test_off_degenerate_faces(tmp_path):
+    text = 'OFF\n5 4 0\n' + vertex_lines() + '3 0 1 4\n3 2 2 4\n2 0 1\n4 0 1 2 2\n'
+    path = write(tmp_path, 'degenerate.off', text)
+    raises_for(path, r"3 degenerate face\(s\).*\[1, 2, 3\].*degenerate='drop'")
+    check(read_mesh(path, degenerate='drop'), POS, [[0, 1, 4]])
+
+
+def test_off_errors_name_the_file(tmp_path):
+    body = vertex_lines() + ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    raises_for(write(tmp_path, 'empty.off', ''), 'empty file')
+    raises_for(write(tmp_path, 'blank.off', '\n  \n# only a comment\n'), 'empty file')
+    raises_for(write(tmp_path, 'fewer_faces.off', 'OFF\n5 6 0\n' + body),
+               'truncated: the header declares 5 vertices and 6 faces')
+    cut = 'OFF\n5 4 0\n' + body[:body.rindex('\n', 0, -1)] + '\n3 3 0\n'
+    raises_for(write(tmp_path, 'cut_face.off', cut), r'face 3 declares 3 vertices but lists 2 '
+                                                     r'\(truncated file\?\)')
+    raises_for(write(tmp_path, 'more.off', 'OFF\n5 3 0\n' + body), 'data line.*after')
+    raises_for(write(tmp_path, 'range.off', 'OFF\n5 1 0\n' + vertex_lines() + '3 0 1 5\n'),
+               r'out of range \[0, 5\).*\[0\].*index 5')
+    raises_for(write(tmp_path, 'negative.off', 'OFF\n5 1 0\n' + vertex_lines() + '3 0 -1 2\n'),
+               'out of range')
+    raises_for(write(tmp_path, 'coords.off', 'OFF\n5 4 0\n0 0\n' + body[body.index('\n') + 1:]),
+               'vertex 0 has fewer than 3 coordinates')
+    raises_for(write(tmp_path, 'nan.off', 'OFF\n5 4 0\n' + body.replace('0.5 0.5 1.25', 'nan 0 1')),
+               r'non-finite coordinates.*\[4\]')
+    raises_for(write(tmp_path, 'four.off', '4OFF\n1 0 0\n0 0 0 1\n'), 'only 3-D')
+    raises_for(write(tmp_path, 'binary.off', b'OFF BINARY\n\x00\x01\x02'), 'binary OFF')
+    raises_for(write(tmp_path, 'text.off', 'hello world\n'), 'not an OFF file')
+
+
+def test_point_clouds_only_when_allowed(tmp_path):
+    for name, text in [('cloud.off', 'OFF\n5 0 0\n' + vertex_lines()),
+                       ('cloud.obj', ''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in POS))]:
+        path = write(tmp_path, name, text)
+        raises_for(path, r'no faces \(5 vertices\).*allow_point_cloud=True')
+        data = read_mesh(path, allow_point_cloud=True)
+        assert data.face.shape == (3, 0) and data.face.dtype == torch.long
+        np.testing.assert_array_equal(data.pos.numpy(), POS)
+
+
+# ------------------------------------------------------------------------------ OBJ
+
+def test_obj_face_forms_and_negative_indices(tmp_path):
+    text = ('# exported\nmtllib x.mtl\no body\n' + ''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in POS)
+            + 'vt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\ng part\nusemtl skin\ns 1\n'
+            'f 1 2 5\n'            # a
+            'f 2/1 3/2 5/3\n'      # a/t
+            'f 3//1 4//1 5//1\n'   # a//n
+            'f -2/1/1 -5/2/1 -1/3/1\n'  # negative a/t/n: 4 1 5
+            'l 1 2\n')
+    check(read_mesh(write(tmp_path, 'forms.obj', text)), POS, TRIS)
+
+
+def test_obj_negative_indices_are_relative_to_the_record(tmp_path):
+    text = 'v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 1 1 0\nf -3 -1 -2\nv 4 4 4\n'
+    check(read_mesh(write(tmp_path, 'rel.obj', text)),
+          [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [4, 4, 4]], [[0, 1, 2], [1, 3, 2]])
+
+
+def test_obj_quads_continuations_and_colours(tmp_path):
+    text = ('v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 1 1 0 0 0 1\nv 0 1 0 1 1 1\nv 0.5 0.5 1.25\n'
+            'f 1 2 \\\n 3 4\nf 1 2 5\n')
+    check(read_mesh(write(tmp_path, 'quad.obj', text)), POS, [[0, 1, 2], [0, 2, 3], [0, 1, 4]])
+
+
+def test_obj_errors(tmp_path):
+    verts = ''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in POS)
+    raises_for(write(tmp_path, 'empty.obj', ''), 'empty file')
+    raises_for(write(tmp_path, 'zero.obj', verts + 'f 0 1 2\n'), 'line 6: vertex index 0')
+    raises_for(write(tmp_path, 'range.obj', verts + 'f 1 2 6\n'), r'out of range \[0, 5\)')
+    raises_for(write(tmp_path, 'before.obj', 'v 0 0 0\nf -1 -2 -3\nv 1 0 0\nv 0 1 0\n'),
+               'line 2: relative index -2 reaches before the first vertex')
+    raises_for(write(tmp_path, 'cut.obj', verts + 'f 1 2 5\nv 0.1 0.'), 'line 7: vertex with '
+               'fewer than 3 coordinates')
+    raises_for(write(tmp_path, 'entry.obj', verts + 'f 1 /2 3\n'), "face entry '/2'")
+    raises_for(write(tmp_path, 'edge.obj', verts + 'f 1 2\n'), r'1 degenerate face\(s\)')
+
+
+# ------------------------------------------------------------------------------ PLY
+
+def ply_header(fmt, vertex_props, face_props, num_vertices=5, num_faces=4, extra=''):
+    return (f'ply\nformat {fmt} 1.0\ncomment made by hand\nelement vertex {num_vertices}\n'
+            + ''.join(f'property {p}\n' for p in vertex_props)
+            + f'element face {num_faces}\n' + ''.join(f'property {p}\n' for p in face_props)
+            + extra + 'end_header\n').encode()
+
+
+def test_ply_ascii_with_extra_properties(tmp_path):
+    header = ply_header('ascii', ['float x', 'float y', 'float z', 'uchar red', 'float nx'],
+                        ['list uchar int vertex_indices', 'uchar flags'])
+    body = vertex_lines(lambda i: f' {i} 0.5') + ''.join(
+        f'3 {a} {b} {c} 7\n' for a, b, c in TRIS)
+    check(read_mesh(write(tmp_path, 'a.ply', header + body.encode())), POS, TRIS)
+
+
+def test_ply_binary_little_endian_with_extras(tmp_path):
+    header = ply_header('binary_little_endian',
+                        ['float x', 'float y', 'float z', 'float nx', 'float ny', 'float nz',
+                         'uchar red', 'uchar green', 'uchar blue'],
+                        ['list uchar int vertex_indices', 'int material'],
+                        extra='element edge 1\nproperty int vertex1\nproperty int vertex2\n')
+    body = b''.join(struct.pack('<6f3B', *p, 0, 0, 1, 10, 20, 30) for p in POS.tolist())
+    body += b''.join(struct.pack('<B3ii', 3, *f, k) for k, f in enumerate(TRIS.tolist()))
+    body += struct.pack('<2i', 0, 1)
+    path = write(tmp_path, 'le.ply', header + body)
+    check(read_mesh(path), POS, TRIS)
+    pos, face = read_ply(path)  # numpy API kept
+    assert pos.dtype == np.float64 and face.dtype == np.int64
+    np.testing.assert_array_equal(face, TRIS)
+
+
+def test_ply_binary_big_endian_mixed_polygons_and_uint_indices(tmp_path):
+    header = ply_header('binary_big_endian', ['double x', 'double y', 'double z'],
+                        ['list uchar uint vertex_index'], num_faces=3)
+    body = b''.join(struct.pack('>3d', *p) for p in POS.tolist())
+    body += struct.pack('>B3I', 3, 0, 1, 4) + struct.pack('>B4I', 4, 0, 1, 2, 3)
+    body += struct.pack('>B3I', 3, 2, 3, 4)
+    check(read_mesh(write(tmp_path, 'be.ply', header + body)), POS,
+          [[0, 1, 4], [0, 1, 2], [0, 2, 3], [2, 3, 4]])
+
+
+def test_ply_errors(tmp_path):
+    header = ply_header('binary_little_endian', ['float x', 'float y', 'float z'],
+                        ['list uchar int vertex_indices'])
+    verts = POS.astype('<f4').tobytes()
+    faces = b''.join(struct.pack('<B3i', 3, *f) for f in TRIS.tolist())
+    raises_for(write(tmp_path, 'empty.ply', b''), 'empty file')
+    raises_for(write(tmp_path, 'magic.ply', b'plx\n'), "no 'ply' magic")
+    raises_for(write(tmp_path, 'header.ply', header[:40]), "no 'end_header'")
+    raises_for(write(tmp_path, 'verts.ply', header + verts[:-4]), "truncated 'vertex' data")
+    raises_for(write(tmp_path, 'faces.ply', header + verts + faces[:-3]), "truncated 'face' data")
+    bad = faces[:-4] + struct.pack('<i', 9)
+    raises_for(write(tmp_path, 'range.ply', header + verts + bad), r'out of range.*\[3\]')
+    ascii_header = ply_header('ascii', ['float x', 'float y', 'float z'],
+                              ['list uchar int vertex_indices'])
+    raises_for(write(tmp_path, 'cut.ply', ascii_header + (vertex_lines() + '3 0 1 4\n3 1').encode()),
+               "truncated 'face' data")
+    with pytest.raises(PLYError):
+        read_ply(tmp_path / 'faces.ply')
+
+
+def test_ply_point_cloud(tmp_path):
+    header = (b'ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\n'
+              b'property float z\nend_header\n')
+    path = write(tmp_path, 'cloud.ply', header + vertex_lines().encode())
+    raises_for(path, 'no faces')
+    assert read_mesh(path, allow_point_cloud=True).face.shape == (3, 0)
+
+
+# ------------------------------------------------------------------------ dispatch
+
+def test_unknown_extension_and_missing_file(tmp_path):
+    path = write(tmp_path, 'mesh.stl', 'solid x\n')
+    raises_for(path, r"unknown mesh file extension '\.stl'.*\.off, \.obj, \.ply")
+    raises_for(write(tmp_path, 'noext', 'OFF\n'), "extension '\\(none\\)'")
+    with pytest.raises(FileNotFoundError):
+        read_mesh(tmp_path / 'absent.off')
+    # Case-insensitive extensions and an explicit format.
+    text = 'OFF\n5 4 0\n' + vertex_lines() + ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    check(read_mesh(write(tmp_path, 'UPPER.OFF', text)), POS, TRIS)
+    check(read_mesh(write(tmp_path, 'mesh.txt', text), format='off'), POS, TRIS)
+
+
+def test_public_imports():
+    import torch_acs.io as io
+    from torch_acs.io import read_mesh as a, read_ply as b  # the tutorial's names
+    assert a is read_mesh and b is read_ply
+    assert issubclass(MeshFormatError, ValueError) and issubclass(PLYError, MeshFormatError)
+    assert {'read_mesh', 'read_ply', 'MeshFormatError'} <= set(io.__all__)
+
+
+# ------------------------------------------------------------------------ real files
+
+def real(path):
+    path = SHARED / path
+    if not path.is_file():
+        pytest.skip(f'{path} not found')
+    return path
+
+
+def parse_ascii_off(path):
+    """Independent reader for the shared data's plain ASCII OFF files."""
+    lines = path.read_text().split('\n')
+    num_vertices, num_faces = map(int, lines[1].split()[:2])
+    pos = np.array([[float(t) for t in line.split()] for line in lines[2:2 + num_vertices]])
+    face = np.array([[int(t) for t in line.split()[1:]]
+                     for line in lines[2 + num_vertices:2 + num_vertices + num_faces]])
+    return pos, face
+
+
+@pytest.mark.parametrize('path', ['SCAPE/meshes/mesh000.off', 'FAUST_r/vtx_5k/tr_reg_093.off'])
+def test_real_off_files(path):
+    path = real(path)
+    data = read_mesh(path)
+    pos, face = parse_ascii_off(path)
+    np.testing.assert_array_equal(data.pos.numpy(), pos.astype(np.float32))
+    np.testing.assert_array_equal(data.face.numpy(), face.T)
+
+
+def test_real_ply_matches_read_ply():
+    path = real('MPI-FAUST/training/registrations/tr_reg_000.ply')
+    data = read_mesh(path)
+    pos, face = read_ply(path)
+    assert data.pos.shape == (6890, 3) and data.face.shape == (3, 13776)
+    np.testing.assert_array_equal(data.pos.numpy(), pos.astype(np.float32))
+    np.testing.assert_array_equal(data.face.numpy(), face.T)

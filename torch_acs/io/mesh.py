@@ -1,0 +1,105 @@
+"""``read_mesh``: one entry point for ``.off``, ``.obj`` and ``.ply`` files.
+
+Why own readers and no library: both well-kept candidates were tried on
+small hand-written files (meshio 5.3.5, trimesh 5.2.5).  meshio's OFF reader
+refused ``NOFF``, ``COFF`` and a quad face ("Couldn't read file ... as off"),
+accepted an out-of-range face index without a word, and reported a
+truncated file as a numpy reshape error.  trimesh read those variants, but
+took a truncated OFF (two faces declared, one present) silently, failed on
+an empty file with "not enough values to unpack", and by default
+(``process=True``) merges and reorders vertices, which would silently break
+per-vertex correspondence labels; its ``load`` also returns a ``Trimesh``,
+``PointCloud`` or ``Scene`` depending on the file.  Since correspondence
+labels are per vertex and in file order, the readers must keep every
+vertex in order and say exactly what is wrong with a file, and the three
+formats needed here are small, the package keeps its own numpy readers
+(:mod:`torch_acs.io.off`, :mod:`~torch_acs.io.obj`, :mod:`~torch_acs.io.ply`)
+and no new dependency.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Dict, Optional, Tuple
+
+import numpy as np
+import torch
+from torch_geometric.data import Data
+
+from torch_acs.io.common import MeshFormatError, PathLike, check_positions, polygons_to_triangles
+from torch_acs.io.obj import read_obj_polygons
+from torch_acs.io.off import read_off_polygons
+from torch_acs.io.ply import read_ply_polygons
+
+#: Readers by (lower-case) file extension.
+READERS: Dict[str, Callable[[PathLike], Tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+    '.off': read_off_polygons,
+    '.obj': read_obj_polygons,
+    '.ply': read_ply_polygons,
+}
+MESH_EXTENSIONS = tuple(READERS)
+
+
+def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = 'quads',
+              degenerate: str = 'error', format: Optional[str] = None) -> Data:
+    r"""Read a triangle mesh from an ``.off``, ``.obj`` or ``.ply`` file.
+
+    Vertices keep their order in the file (nothing is merged or dropped), so
+    per-vertex labels stay valid.
+
+    * OFF: ASCII; ``OFF``, ``NOFF``, ``COFF``, ``CNOFF``, ``STOFF`` … (extra
+      vertex columns ignored), per-face colour columns ignored, ``#``
+      comments; one record per line. See :mod:`torch_acs.io.off`.
+    * OBJ: ``v`` and ``f`` (``a``, ``a/t``, ``a//n``, ``a/t/n``, negative
+      indices); all faces of all groups in one mesh. See :mod:`torch_acs.io.obj`.
+    * PLY: ASCII, binary little- or big-endian, any extra properties or
+      elements. See :mod:`torch_acs.io.ply`.
+
+    Polygons (the same rule for every format): triangles are kept as they
+    are; a quad ``[a, b, c, d]`` becomes ``[a, b, c], [a, c, d]`` (fan from
+    its first vertex); a face with more than 4 vertices is an error unless
+    ``polygons='fan'`` (fan from the first vertex, for convex planar
+    polygons); ``polygons='error'`` accepts triangles only.  A degenerate
+    face (fewer than 3 vertices, or a vertex index repeated) is an error
+    unless ``degenerate='drop'``.
+
+    Args:
+        path (str or Path): The file; its extension picks the format
+            (case-insensitive) unless ``format`` is given.
+        allow_point_cloud (bool): Accept a file with vertices but no faces and
+            return ``face`` of shape ``[3, 0]``. (default: :obj:`False`: raise)
+        polygons (str): ``'quads'``, ``'fan'`` or ``'error'``, see above.
+            (default: ``'quads'``)
+        degenerate (str): ``'error'`` or ``'drop'``. (default: ``'error'``)
+        format (str, optional): ``'off'``, ``'obj'`` or ``'ply'`` to override
+            the extension.
+
+    Returns:
+        :class:`~torch_geometric.data.Data` with ``pos [N, 3]`` float32 and
+        ``face [3, F]`` int64 (0-based).
+
+    Raises:
+        MeshFormatError: (a :class:`ValueError`) naming the file and the
+            problem: unknown extension, empty or truncated file, malformed
+            record, index out of range, non-finite coordinates, faces with
+            too many vertices or degenerate faces (per the rules above), or
+            no faces without ``allow_point_cloud``.
+        FileNotFoundError: when ``path`` does not exist.
+    """
+    path = Path(path)
+    suffix = ('.' + format.lower().lstrip('.')) if format is not None else path.suffix.lower()
+    if suffix not in READERS:
+        raise MeshFormatError(path, f'unknown mesh file extension {suffix or "(none)"!r}; '
+                              f'read_mesh reads {", ".join(MESH_EXTENSIONS)}')
+    if not path.is_file():
+        raise FileNotFoundError(f'{path}: no such mesh file')
+    pos, sizes, flat = READERS[suffix](path)
+    pos = check_positions(path, pos)
+    if len(pos) == 0:
+        raise MeshFormatError(path, 'no vertices')
+    face = polygons_to_triangles(path, sizes, flat, len(pos), polygons, degenerate)
+    if len(face) == 0 and not allow_point_cloud:
+        what = 'no faces' if len(sizes) == 0 else 'no faces left after dropping degenerate ones'
+        raise MeshFormatError(path, f'{what} ({len(pos)} vertices): a point cloud, not a '
+                              f'triangle mesh; pass allow_point_cloud=True to read it anyway')
+    return Data(pos=torch.from_numpy(pos.astype(np.float32)),
+                face=torch.from_numpy(np.ascontiguousarray(face.T, dtype=np.int64)))

@@ -1,0 +1,70 @@
+"""Wavefront ``.obj`` geometry (vertices and faces) in numpy.
+
+Read: ``v x y z [w] [r g b]`` (x y z kept), ``f`` records whose entries are
+``a``, ``a/t``, ``a//n`` or ``a/t/n`` (only the vertex index ``a`` is used;
+1-based, or negative: ``-1`` is the latest vertex defined *before* that
+record), and ``\\`` line continuations.  Everything else is ignored: ``vt``,
+``vn``, ``vp``, lines and points (``l``, ``p``), groups, objects, smoothing,
+materials, free-form records, unknown records and comments (``#``).  Every
+``f`` of the file goes into one mesh.  OBJ declares no counts, so a cut-off
+file is only noticed when the cut leaves an incomplete record (a vertex with
+fewer than 3 coordinates, an index that is not a number).
+"""
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+
+from torch_acs.io.common import MeshFormatError, PathLike
+
+
+def read_obj_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pos [N, 3] float64, sizes [F], flat [sum(sizes)])``, indices 0-based."""
+    with open(path, 'rb') as stream:
+        raw = stream.read()
+    text = raw.decode('utf-8', errors='replace').replace('\\\r\n', ' ').replace('\\\n', ' ')
+    vertices, sizes, flat = [], [], []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if '#' in line:
+            line = line.split('#', 1)[0]
+        words = line.split()
+        if not words:
+            continue
+        tag = words[0]
+        if tag == 'v':
+            if len(words) < 4:
+                raise MeshFormatError(path, f'line {number}: vertex with fewer than 3 '
+                                      f'coordinates (truncated file?)')
+            vertices.append(words[1:4])
+        elif tag == 'f':
+            count = len(vertices)
+            face = []
+            for entry in words[1:]:
+                head = entry.split('/', 1)[0]
+                try:
+                    index = int(head)
+                except ValueError:
+                    raise MeshFormatError(path, f'line {number}: face entry {entry!r} has no '
+                                          f'integer vertex index') from None
+                if index == 0:
+                    raise MeshFormatError(path, f'line {number}: vertex index 0 (OBJ indices '
+                                          f'start at 1)')
+                if index < 0:
+                    if -index > count:
+                        raise MeshFormatError(path, f'line {number}: relative index {index} '
+                                              f'reaches before the first vertex ({count} '
+                                              f'defined so far)')
+                    index += count
+                else:
+                    index -= 1
+                face.append(index)
+            sizes.append(len(face))
+            flat.extend(face)
+    if not vertices and not sizes:
+        raise MeshFormatError(path, 'empty file (no vertices)')
+    try:
+        pos = np.array(vertices, dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        raise MeshFormatError(path, 'a vertex coordinate is not a number') from None
+    return pos, np.array(sizes, dtype=np.int64), np.array(flat, dtype=np.int64)
