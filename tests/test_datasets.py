@@ -169,7 +169,7 @@ def test_faust_reprocesses_when_pre_transform_changes(tmp_path):
 def test_faust_reuses_cache_and_force_reload(tmp_path, monkeypatch):
     kwargs = dict(root=FAUST_ROOT, split='test', processed_dir=tmp_path, log=False)
     first = FAUST(**kwargs)
-    monkeypatch.setattr(FAUST, '_read_split', lambda self: pytest.fail('re-processed'))
+    monkeypatch.setattr(FAUST, '_items', lambda self: pytest.fail('re-processed'))
     assert torch.equal(FAUST(**kwargs)[3].pos, first[3].pos)
     with pytest.raises(pytest.fail.Exception, match='re-processed'):
         FAUST(force_reload=True, **kwargs)
@@ -242,6 +242,85 @@ def test_default_faust_root_without_env(monkeypatch):
     monkeypatch.delenv('TORCH_ACS_FAUST', raising=False)
     expected = Path(torch_acs.__file__).resolve().parents[2] / 'shared' / 'data' / 'MPI-FAUST'
     assert default_faust_root() == expected
+
+
+def test_source_checkout_detection(tmp_path, monkeypatch):
+    import torch_acs
+    from torch_acs.datasets.base import source_checkout
+    installed = tmp_path / 'site-packages' / 'torch_acs' / '__init__.py'
+    installed.parent.mkdir(parents=True)
+    monkeypatch.setattr(torch_acs, '__file__', str(installed))
+    assert source_checkout() is None
+    for marker in ('setup.py', 'pyproject.toml'):
+        checkout = tmp_path / marker.replace('.', '_')
+        (checkout / 'torch_acs').mkdir(parents=True)
+        (checkout / marker).write_text('')
+        monkeypatch.setattr(torch_acs, '__file__', str(checkout / 'torch_acs' / '__init__.py'))
+        assert source_checkout() == checkout
+
+
+def test_default_roots_of_an_installed_package(tmp_path, monkeypatch):
+    import torch_acs.datasets.base as base
+    from torch_acs.datasets import (FAUSTRemeshed, FAUSTRemeshedNotFoundError, SCAPE,
+                                    SCAPENotFoundError, default_faust_remeshed_root,
+                                    default_scape_root)
+    cases = [(default_faust_root, 'TORCH_ACS_FAUST', FAUSTNotFoundError, FAUST),
+             (default_faust_remeshed_root, 'TORCH_ACS_FAUST_R', FAUSTRemeshedNotFoundError,
+              FAUSTRemeshed),
+             (default_scape_root, 'TORCH_ACS_SCAPE', SCAPENotFoundError, SCAPE)]
+    for _, variable, _, _ in cases:
+        monkeypatch.delenv(variable, raising=False)
+    # From the source checkout: <checkout>/../shared/data/<name>.
+    checkout = base.source_checkout()
+    assert checkout is not None and (checkout / 'torch_acs').is_dir()
+    assert default_scape_root() == checkout.parent / 'shared' / 'data' / 'SCAPE'
+    # Installed (no checkout around the package): no guessed default, an error
+    # naming the variable to set, from the dataset itself too.
+    monkeypatch.setattr(base, 'source_checkout', lambda: None)
+    for default, variable, error, dataset in cases:
+        with pytest.raises(error, match=variable):
+            default()
+        with pytest.raises(error, match=variable):
+            dataset(log=False)
+        monkeypatch.setenv(variable, str(tmp_path / variable))
+        assert default() == tmp_path / variable
+        monkeypatch.delenv(variable)
+    with pytest.raises(FAUSTNotFoundError, match='TORCH_ACS_FAUST'):
+        load_faust_mesh(0)
+
+
+def test_faust_is_a_correspondence_dataset(tmp_path, monkeypatch):
+    from torch_acs.datasets import CorrespondenceDataset
+    meshes, face = toy_meshes(21)
+    archive = tmp_path / 'MPI-FAUST.zip'
+    make_zip(archive, [0, *range(80, 100)], meshes, face)
+    opened = []
+    real_zipfile = zipfile.ZipFile
+
+    class CountingZipFile(real_zipfile):
+        def __init__(self, *args, **kwargs):
+            opened.append(args[0])
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(zipfile, 'ZipFile', CountingZipFile)
+    dataset = FAUST(archive, 'test', log=False)
+    # Once to index the members, once to read all 20 meshes.
+    assert len(opened) == 2 and len(dataset) == 20
+    assert isinstance(dataset, CorrespondenceDataset)
+    assert dataset.cache_key.split('\n')[:3] == ['FAUST/1', str(archive.resolve()), 'test']
+    assert dataset.names == [f'tr_reg_{i:03d}' for i in range(80, 100)]
+    assert repr(dataset) == "FAUST(20, split='test')"
+    assert dataset.reference.name == 'tr_reg_000' and dataset.num_classes == 6
+    np.testing.assert_array_equal(dataset.reference.pos.numpy(), meshes[0])
+    assert 'y' not in dataset.reference
+
+    class MyFAUST(FAUST):
+        pass
+
+    # A subclass keeps FAUST's cache key, so it reuses FAUST's cache.
+    opened.clear()
+    assert MyFAUST(archive, 'test', log=False).processed_path == dataset.processed_path
+    assert len(opened) == 1  # the index only: nothing re-processed
 
 
 def test_fingerprint_sees_parameters_not_addresses():

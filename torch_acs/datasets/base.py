@@ -1,10 +1,12 @@
-"""What the file-backed correspondence datasets beyond FAUST share: a
-reference mesh, per-vertex labels into it, and FAUST's processed cache."""
+"""What the file-backed correspondence datasets (FAUST, FAUST_r, SCAPE, a
+folder) share: a reference mesh, per-vertex labels into it, the processed
+cache, and the rule for default data locations."""
 from __future__ import annotations
 
 import os
+from contextlib import nullcontext
 from pathlib import Path
-from typing import Callable, List, Optional, Sequence, Union
+from typing import Callable, ContextManager, List, Optional, Sequence, Type, Union
 
 from torch_geometric.data import Data, InMemoryDataset
 
@@ -18,18 +20,41 @@ PathLike = Union[str, os.PathLike]
 UNLABELLED = -1
 
 
-def default_data_root(variable: str, folder: str) -> Path:
-    """``$<variable>`` if set, else ``<repository>/../shared/data/<folder>``,
-    i.e. ``Path(torch_acs.__file__).parents[2] / 'shared/data' / folder`` (as
-    :func:`torch_acs.datasets.default_faust_root` does)."""
+def source_checkout() -> Optional[Path]:
+    """The repository folder when :mod:`torch_acs` is imported from a source
+    checkout (the folder holding the package contains ``setup.py`` or
+    ``pyproject.toml``), else :obj:`None` (an installed package, e.g. in
+    ``site-packages``)."""
+    import torch_acs
+    repository = Path(torch_acs.__file__).resolve().parents[1]
+    if any((repository / marker).is_file() for marker in ('setup.py', 'pyproject.toml')):
+        return repository
+    return None
+
+
+def default_data_root(variable: str, folder: str,
+                      error: Type[FileNotFoundError] = FileNotFoundError,
+                      hint: str = '') -> Path:
+    """Where a dataset is looked for by default:
+
+    1. ``$<variable>`` if set (``~`` expanded);
+    2. else, when :mod:`torch_acs` is imported from a source checkout (see
+       :func:`source_checkout`), ``<checkout>/../shared/data/<folder>``;
+    3. else (an installed package) there is no default: ``error`` is raised,
+       naming the environment variable to set (and ending with ``hint``).
+    """
     if os.environ.get(variable):
         return Path(os.environ[variable]).expanduser()
-    import torch_acs
-    return Path(torch_acs.__file__).resolve().parents[2] / 'shared' / 'data' / folder
+    repository = source_checkout()
+    if repository is not None:
+        return repository.parent / 'shared' / 'data' / folder
+    raise error(f"No default location for {folder}: torch_acs is not imported from a source "
+                f"checkout, so there is no shared/data folder beside it. Set the {variable} "
+                f"environment variable to the data's path, or pass `root`.{hint}")
 
 
 class CorrespondenceDataset(InMemoryDataset):
-    r"""Base of :class:`FAUSTRemeshed`, :class:`SCAPE` and
+    r"""Base of :class:`FAUST`, :class:`FAUSTRemeshed`, :class:`SCAPE` and
     :class:`MeshCorrespondenceFolder`: meshes with their own connectivity,
     each vertex labelled with the index of its corresponding vertex on a
     :attr:`reference` mesh (``-1``: no correspondence).
@@ -37,9 +62,10 @@ class CorrespondenceDataset(InMemoryDataset):
     Every example has ``pos [N, 3]`` float32, ``face [3, F]`` int64,
     ``y [N]`` int64 in ``[-1, num_classes)`` and ``name`` (str).
 
-    Processed cache, as :class:`~torch_acs.datasets.FAUST`'s: one file
-    ``{split}_{digest}.pt`` per split and pre-processing, the digest covering
-    the data location, the subclass's own settings and
+    Processed cache: one file ``{split}_{digest}.pt`` per split and
+    pre-processing, the digest covering ``'<cache_name>/1'`` (the class name
+    unless :attr:`cache_name` is set), the data location, the split, the
+    subclass's own settings and
     :func:`~torch_acs.utils.files.fingerprint` of ``pre_transform`` and
     ``pre_filter``; atomic writes; a corrupt file is rebuilt with a
     :class:`~torch_acs.datasets.CorruptCacheWarning`.  The default folder is
@@ -49,23 +75,24 @@ class CorrespondenceDataset(InMemoryDataset):
 
     Subclasses set :attr:`location`, :attr:`split` and :attr:`kind` before
     calling ``__init__`` here, and define :meth:`_items`, :meth:`_example`,
-    :meth:`_settings` and :meth:`_load_reference`.
+    :meth:`_settings` and :meth:`_load_reference`; they may override
+    :meth:`_default_processed_dir` and :meth:`_reading`.
     """
 
     kind = 'meshes'  # names the cache sub-folder and the progress bar
+    #: First line of the cache key (``None``: the class name); fixed by a
+    #: class whose existing caches must survive subclassing or renaming.
+    cache_name: Optional[str] = None
+    #: Name in the progress bar (``None``: :attr:`kind`).
+    title: Optional[str] = None
 
     def __init__(self, transform: Optional[Callable] = None,
                  pre_transform: Optional[Callable] = None, pre_filter: Optional[Callable] = None,
                  force_reload: bool = False, processed_dir: Optional[PathLike] = None,
                  log: bool = True):
         self.location = Path(self.location).resolve()
-        if processed_dir is not None:
-            self._processed_dir = Path(processed_dir).expanduser()
-        else:
-            beside = self.location / 'processed'
-            self._processed_dir = (beside if is_writable_location(beside) else
-                                   default_cache_root() / self.kind
-                                   / key_digest(str(self.location)))
+        self._processed_dir = (Path(processed_dir).expanduser() if processed_dir is not None
+                               else self._default_processed_dir())
         self._reference: Optional[Data] = None
         # `process`/`download` are not overridden, so PyG's own caching stays unused.
         super().__init__(str(self.location), transform, pre_transform, pre_filter, log=log,
@@ -87,6 +114,19 @@ class CorrespondenceDataset(InMemoryDataset):
 
     def _load_reference(self) -> Data:
         raise NotImplementedError
+
+    def _default_processed_dir(self) -> Path:
+        """``<location>/processed`` when writable, else
+        ``<cache root>/<kind>/<digest of the location>``."""
+        beside = self.location / 'processed'
+        if is_writable_location(beside):
+            return beside
+        return default_cache_root() / self.kind / key_digest(str(self.location))
+
+    def _reading(self) -> ContextManager:
+        """Context around all :meth:`_example` calls of one processing run
+        (e.g. to open an archive once); nothing by default."""
+        return nullcontext()
 
     # -- shared ---------------------------------------------------------------------
     @property
@@ -118,7 +158,8 @@ class CorrespondenceDataset(InMemoryDataset):
     def cache_key(self) -> str:
         """The key of the processed file, computed once (when loading)."""
         if getattr(self, '_cache_key', None) is None:
-            self._cache_key = '\n'.join([f'{type(self).__name__}/1', str(self.location),
+            name = self.cache_name or type(self).__name__
+            self._cache_key = '\n'.join([f'{name}/1', str(self.location),
                                           self.split, *self._settings(),
                                           fingerprint(self.pre_transform),
                                           fingerprint(self.pre_filter)])
@@ -142,10 +183,11 @@ class CorrespondenceDataset(InMemoryDataset):
         loaded = None if self.force_reload else load_collated(self.processed_path, key)
         if loaded is None:
             items = self._items()
-            data_list = prepare_examples((self._example(item) for item in items),
-                                         self.pre_filter, self.pre_transform,
-                                         f'Processing {self.kind} {self.split}',
-                                         total=len(items), progress=self.log)
+            with self._reading():
+                data_list = prepare_examples((self._example(item) for item in items),
+                                             self.pre_filter, self.pre_transform,
+                                             f'Processing {self.title or self.kind} {self.split}',
+                                             total=len(items), progress=self.log)
             save_collated(self.processed_path, key, data_list,
                           extra={'names': [d.name for d in data_list]})
             loaded = load_collated(self.processed_path, key)

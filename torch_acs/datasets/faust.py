@@ -6,14 +6,14 @@ import tempfile
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import Callable, Iterator, List, Optional, Tuple, Union
 
 import numpy as np
 import torch
-from torch_geometric.data import Data, InMemoryDataset
+from torch_geometric.data import Data
 
-from torch_acs.datasets.cache import load_collated, prepare_examples, save_collated
-from torch_acs.utils.files import default_cache_root, fingerprint, is_writable_location, key_digest
+from torch_acs.datasets.base import CorrespondenceDataset, default_data_root
+from torch_acs.utils.files import default_cache_root, is_writable_location, key_digest
 from torch_acs.io.ply import read_ply
 
 PathLike = Union[str, os.PathLike]
@@ -31,14 +31,15 @@ class FAUSTNotFoundError(FileNotFoundError):
 def default_faust_root() -> Path:
     """Where FAUST is looked for by default.
 
-    The environment variable ``TORCH_ACS_FAUST`` if set, else
-    ``<repository>/../shared/data/MPI-FAUST``, i.e.
-    ``Path(torch_acs.__file__).parents[2] / 'shared/data/MPI-FAUST'``.
+    The environment variable ``TORCH_ACS_FAUST`` if set; else, when
+    :mod:`torch_acs` is imported from a source checkout (the folder holding
+    the package has ``setup.py`` or ``pyproject.toml``),
+    ``<checkout>/../shared/data/MPI-FAUST``; else (an installed package)
+    :class:`FAUSTNotFoundError`, asking to set ``TORCH_ACS_FAUST``.  See
+    :func:`~torch_acs.datasets.base.default_data_root`.
     """
-    if os.environ.get('TORCH_ACS_FAUST'):
-        return Path(os.environ['TORCH_ACS_FAUST']).expanduser()
-    import torch_acs
-    return Path(torch_acs.__file__).resolve().parents[2] / 'shared' / 'data' / 'MPI-FAUST'
+    return default_data_root('TORCH_ACS_FAUST', 'MPI-FAUST', FAUSTNotFoundError,
+                             hint=f' MPI-FAUST.zip needs a free registration at {FAUST_URL}.')
 
 
 def mesh_name(index: int) -> str:
@@ -160,7 +161,7 @@ def load_faust_mesh(index: int, root: Optional[PathLike] = None) -> Data:
         return _to_data(index, *read(index))
 
 
-class FAUST(InMemoryDataset):
+class FAUST(CorrespondenceDataset):
     r"""The MPI-FAUST registrations (Bogo et al., CVPR 2014) for dense shape
     correspondence: 100 meshes of 10 people in 10 poses, all with the same
     6890-vertex connectivity, so vertex :math:`i` of every mesh corresponds to
@@ -176,7 +177,12 @@ class FAUST(InMemoryDataset):
     parent, ``MPI-FAUST.zip`` (read with :mod:`zipfile`, not extracted), or the
     folder holding the zip.
 
-    Processed cache: one file per split and pre-processing, named
+    :attr:`reference` is ``tr_reg_000`` (``Data(pos, face, name)``, read on
+    first use) and :attr:`num_classes` its vertex count, 6890.
+
+    Processed cache (shared with the other datasets, see
+    :class:`~torch_acs.datasets.base.CorrespondenceDataset`): one file per
+    split and pre-processing, named
     ``{split}_{digest}.pt`` in :obj:`processed_dir`, where the digest covers
     the source location, the split, and :func:`~torch_acs.utils.files.fingerprint`
     of :obj:`pre_transform` and :obj:`pre_filter` (their class *and
@@ -186,6 +192,7 @@ class FAUST(InMemoryDataset):
     (temporary file, then :func:`os.replace`), so an interrupted run leaves
     no partial cache; a cache file that cannot be read back is reported with a
     :class:`~torch_acs.datasets.cache.CorruptCacheWarning` and re-processed.
+    An archive is opened once per processing run, not once per mesh.
 
     Args:
         root (str or Path, optional): Location of the data, see above.
@@ -205,6 +212,10 @@ class FAUST(InMemoryDataset):
         log (bool): Show a progress bar while processing. (default: :obj:`True`)
     """
 
+    kind = 'faust'
+    cache_name = 'FAUST'  # the key of existing caches, also for subclasses
+    title = 'FAUST'
+
     def __init__(self, root: Optional[PathLike] = None, split: str = 'train',
                  transform: Optional[Callable] = None, pre_transform: Optional[Callable] = None,
                  pre_filter: Optional[Callable] = None, force_reload: bool = False,
@@ -213,65 +224,38 @@ class FAUST(InMemoryDataset):
             raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
         self.split = split
         self.source = FAUSTSource(default_faust_root() if root is None else root)
-        self._processed_dir = (Path(processed_dir).expanduser() if processed_dir is not None
-                               else self.source.default_processed_dir())
-        # `process`/`download` are deliberately not overridden, so PyG's own
-        # caching (which only warns on a changed pre_transform) stays unused.
-        super().__init__(str(self.source.location), transform, pre_transform, pre_filter,
-                         log=log, force_reload=force_reload)
-        self._load_or_process()
-
-    @property
-    def raw_dir(self) -> str:
-        return str(self.source.location)
-
-    @property
-    def processed_dir(self) -> str:
-        return str(self._processed_dir)
+        self.location = self.source.location
+        self._read: Optional[Callable[[int], Tuple[np.ndarray, np.ndarray]]] = None
+        super().__init__(transform, pre_transform, pre_filter, force_reload, processed_dir, log)
 
     @property
     def raw_file_names(self) -> List[str]:
         return [_MEMBER.format(i) for i in SPLITS[self.split]]
 
-    @property
-    def cache_key(self) -> str:
-        return '\n'.join(['FAUST/1', str(self.source.location), self.split,
-                          fingerprint(self.pre_transform), fingerprint(self.pre_filter)])
+    def _settings(self) -> List[str]:
+        return []
 
-    @property
-    def processed_file_names(self) -> List[str]:
-        return [f'{self.split}_{key_digest(self.cache_key)}.pt']
+    def _items(self) -> List[int]:
+        return list(SPLITS[self.split])
 
-    @property
-    def processed_path(self) -> Path:
-        return self._processed_dir / self.processed_file_names[0]
+    def _default_processed_dir(self) -> Path:
+        return self.source.default_processed_dir()
 
-    @property
-    def names(self) -> List[str]:
-        """Mesh names of the examples, in order (respecting subsets)."""
-        return [self._names[i] for i in self.indices()]
-
-    def _load_or_process(self) -> None:
-        key = self.cache_key
-        loaded = None if self.force_reload else load_collated(self.processed_path, key)
-        if loaded is None:
-            data_list = self._read_split()
-            save_collated(self.processed_path, key, data_list,
-                          extra={'names': [d.name for d in data_list]})
-            loaded = load_collated(self.processed_path, key)
-            if loaded is None:
-                raise RuntimeError(f'Could not read back the cache just written to '
-                                   f'{self.processed_path}')
-        self.data, self.slices, extra = loaded
-        self._names = extra.get('names', [])
-        self._data_list = None
-
-    def _read_split(self) -> List[Data]:
-        indices: Sequence[int] = SPLITS[self.split]
+    @contextmanager
+    def _reading(self) -> Iterator[None]:
         with self.source.open() as read:
-            return prepare_examples((_to_data(i, *read(i)) for i in indices), self.pre_filter,
-                                    self.pre_transform, f'Processing FAUST {self.split}',
-                                    total=len(indices), progress=self.log)
+            self._read = read
+            try:
+                yield
+            finally:
+                self._read = None
 
-    def __repr__(self) -> str:
-        return f'{self.__class__.__name__}({len(self)}, split={self.split!r})'
+    def _example(self, index: int) -> Data:
+        if self._read is not None:
+            return _to_data(index, *self._read(index))
+        with self.source.open() as read:
+            return _to_data(index, *read(index))
+
+    def _load_reference(self) -> Data:
+        template = self._example(0)
+        return Data(pos=template.pos, face=template.face, name=template.name)

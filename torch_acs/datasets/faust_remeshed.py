@@ -12,7 +12,8 @@ import torch
 from torch_geometric.data import Data
 
 from torch_acs.datasets.base import UNLABELLED, CorrespondenceDataset, default_data_root
-from torch_acs.datasets.faust import default_faust_root, load_faust_mesh, mesh_name
+from torch_acs.datasets.faust import (FAUSTNotFoundError, default_faust_root, load_faust_mesh,
+                                      mesh_name)
 from torch_acs.io import read_mesh
 
 PathLike = Union[str, os.PathLike]
@@ -27,9 +28,11 @@ class FAUSTRemeshedNotFoundError(FileNotFoundError):
 
 
 def default_faust_remeshed_root() -> Path:
-    """``$TORCH_ACS_FAUST_R`` if set, else ``<repository>/../shared/data/FAUST_r``
-    (as :func:`~torch_acs.datasets.default_faust_root` does for MPI-FAUST)."""
-    return default_data_root('TORCH_ACS_FAUST_R', 'FAUST_r')
+    """``$TORCH_ACS_FAUST_R`` if set; else, from a source checkout,
+    ``<checkout>/../shared/data/FAUST_r``; else (an installed package)
+    :class:`FAUSTRemeshedNotFoundError` asking to set ``TORCH_ACS_FAUST_R``
+    (the rule of :func:`~torch_acs.datasets.base.default_data_root`)."""
+    return default_data_root('TORCH_ACS_FAUST_R', 'FAUST_r', FAUSTRemeshedNotFoundError)
 
 
 def read_index_file(path: PathLike, count: Optional[int] = None) -> np.ndarray:
@@ -126,7 +129,13 @@ class FAUSTRemeshed(CorrespondenceDataset):
         self.split = split
         self.folder = self.find(default_faust_remeshed_root() if root is None else root)
         self.location = self.folder
-        self.faust_root = Path(faust_root) if faust_root is not None else default_faust_root()
+        if faust_root is not None:
+            self.faust_root: Optional[Path] = Path(faust_root)
+        else:
+            try:
+                self.faust_root = default_faust_root()
+            except FAUSTNotFoundError:  # no default: reported when `reference` is read
+                self.faust_root = None
         super().__init__(transform, pre_transform, pre_filter, force_reload, processed_dir, log)
 
     @staticmethod

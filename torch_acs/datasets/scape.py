@@ -27,9 +27,11 @@ class SCAPENotFoundError(FileNotFoundError):
 
 
 def default_scape_root() -> Path:
-    """``$TORCH_ACS_SCAPE`` if set, else ``<repository>/../shared/data/SCAPE``
-    (as :func:`~torch_acs.datasets.default_faust_root` does for MPI-FAUST)."""
-    return default_data_root('TORCH_ACS_SCAPE', 'SCAPE')
+    """``$TORCH_ACS_SCAPE`` if set; else, from a source checkout,
+    ``<checkout>/../shared/data/SCAPE``; else (an installed package)
+    :class:`SCAPENotFoundError` asking to set ``TORCH_ACS_SCAPE`` (the rule
+    of :func:`~torch_acs.datasets.base.default_data_root`)."""
+    return default_data_root('TORCH_ACS_SCAPE', 'SCAPE', SCAPENotFoundError)
 
 
 def scape_name(index: int) -> str:
