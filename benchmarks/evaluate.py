@@ -28,6 +28,7 @@ from torch_geometric.data import Data
 from torch_acs.experiment import (RunConfig, build_run_model, load_checkpoint, load_data,
                                   machine_info, predict, princeton_summary, with_input)
 from torch_acs.experiment.data import pre_transform_for
+from torch_acs.experiment.training import targets
 from torch_acs.utils.files import atomic_write, write_json
 
 
@@ -94,7 +95,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     preds = predict(model, tests, device)
     pred = torch.cat(preds)
-    target = torch.cat([d.y.cpu() for d in tests])
+    target = torch.cat([targets(d).cpu() for d in tests])
     labelled = target >= 0
     curve = princeton_summary(pred[labelled], target[labelled], geodesic, cfg.normalise)
     tag = f"eval_epoch{ckpt['epoch']}" + (f"_partial{args.partial:g}" if args.partial else "")
@@ -103,8 +104,8 @@ def main(argv=None) -> int:
         "model": cfg.model, "partial_fraction": args.partial, "cut_seed": args.seed,
         "num_test_shapes": len(tests), "num_scored_vertices": int(target.numel()),
         "acc_0": curve["acc_0"], "acc_0.01": curve["acc_0.01"], "princeton": curve,
-        "per_shape_acc_0": [float((p_[d.y >= 0] == d.y.cpu()[d.y >= 0]).double().mean())
-                            for p_, d in zip(preds, tests)],
+        "per_shape_acc_0": [float((p_[t >= 0] == t[t >= 0]).double().mean())
+                            for p_, t in ((p_, targets(d).cpu()) for p_, d in zip(preds, tests))],
         "eval_s": time.perf_counter() - t0, "machine": machine_info(device),
         "command": "python -m benchmarks evaluate " + " ".join(argv or []),
     }

@@ -64,9 +64,11 @@ def test_command_line_lists_the_fields_that_differ_from_the_defaults():
 def test_a_new_dataset_and_model_plug_in_with_one_entry_each(tmp_path):
     from torch_acs.experiment.data import _load_synthetic
 
-    def halves(cfg, pre):  # the synthetic set with its test shapes as training shapes too
-        train_, test_, ref, info = _load_synthetic(cfg, pre)
-        return train_ + test_, test_, ref, {**info, "note": "plugged in"}
+    def halves(cfg, split, pre, root):  # the synthetic set, test shapes also in train
+        shapes, ref, info = _load_synthetic(cfg, "test", pre, root)
+        if split == "train":
+            shapes = _load_synthetic(cfg, "train", pre, root)[0] + shapes
+        return shapes, ref, {**info, "note": "plugged in"}
 
     class Linear(torch.nn.Module):
         def __init__(self, in_channels, num_classes, *_, **__):
@@ -91,3 +93,29 @@ def test_a_new_dataset_and_model_plug_in_with_one_entry_each(tmp_path):
     finally:
         DATASETS.pop("halves")
         MODELS.pop("linear")
+
+
+def test_remeshed_run_scores_the_original_vertices(tmp_path):
+    """With ``remesh``, shapes are remeshed before the operators, trained on
+    carried labels, and predictions come back to the original vertices."""
+    import numpy as np
+
+    from torch_acs.experiment import load_data
+
+    cfg = RunConfig(model="acscnn", dataset="synthetic", input="hks+nxyz", remesh=250,
+                    remesh_variants=2, epochs=1, synthetic_vertices=300, synthetic_train=2,
+                    synthetic_test=1, hidden=8, layers=2, head_hidden=16, K=3, num_angles=2,
+                    out=str(tmp_path / "run"), threads=1, progress=False,
+                    cache=str(tmp_path / "cache"), geodesic_cache=str(tmp_path / "geo"))
+    data = load_data(cfg)
+    assert len(data.train) == 4  # two remesh variants of each training shape
+    a, b = data.train[0], data.train[2]  # the same shape, deterministic and jittered remesh
+    assert a.name == b.name and (a.num_nodes != b.num_nodes or not torch.equal(a.pos, b.pos))
+    test = data.test[0]
+    assert abs(test.num_nodes - 250) < 40 and test.x.shape[1] == 16 + 3
+    assert test.orig_y.shape == (300,) and torch.equal(test.orig_y, torch.arange(300))
+    assert test.orig_bary.shape == (300, 3) and test.orig_index.shape == (3, 300)
+    res = train(cfg)
+    pred = np.load(tmp_path / "run" / "predictions.npz")
+    assert pred["pred"].shape == pred["target"].shape == (1, 300)
+    assert res["princeton"]["curve"][-1] >= res["acc_0"]

@@ -215,6 +215,40 @@ def test_cache_follows_in_place_changes():
     assert torch.equal(third, uncached)
 
 
+@pytest.mark.parametrize("how", ["data", "numpy", "assign_data", "index_data"])
+def test_cache_never_goes_stale(how):
+    """Changes that bypass the version counter must not reuse stale operators."""
+    edge_index, edge_weight = random_operator(15, 2, seed=13, dtype=torch.float32)
+    x, w0, w, _ = (t.float() for t in parameters(15, 2, 6, 3, 3))
+    acs_chebyshev(x, edge_index, edge_weight, w0, w)  # fills the cache
+    version = (edge_index._version, edge_weight._version)
+    if how == "data":
+        edge_weight.data.mul_(-3.0)
+    elif how == "numpy":
+        edge_weight.numpy()[:] *= -3.0
+    elif how == "assign_data":
+        edge_weight.data = edge_weight.detach() * -3.0
+    else:
+        edge_index.data[0] = edge_index.data[0, torch.randperm(edge_index.size(1))]
+    assert (edge_index._version, edge_weight._version) == version  # invisible to the key
+    out = acs_chebyshev(x, edge_index, edge_weight, w0, w)
+    torch.testing.assert_close(out, acs_chebyshev_reference(x, edge_index, edge_weight, w0, w),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_layer_cache_follows_changes_through_data():
+    """The issue's case: a layer, its operator changed through ``.data`` between calls."""
+    edge_index, edge_weight, N = mesh_operator(1, num_angles=4)
+    edge_weight = edge_weight.float()
+    conv = ACSChebConv(3, 4, K=6, num_angles=4)
+    x = torch.randn(N, 3)
+    conv(x, edge_index, edge_weight)
+    edge_weight.data.copy_(torch.flip(edge_weight, [1]))
+    out = conv(x, edge_index, edge_weight)
+    ref = acs_chebyshev_reference(x, edge_index, edge_weight, conv.weight_0, conv.weight)
+    torch.testing.assert_close(out, ref + conv.bias, rtol=1e-5, atol=1e-5)
+
+
 def test_deterministic_on_cpu():
     """Two runs give bitwise-equal outputs and gradients (a size where the
     products run multi-threaded)."""
@@ -293,7 +327,8 @@ def _graph_nodes(fn, seen=None):
 
 
 def test_saves_no_chebyshev_terms():
-    """Only the inputs are saved for backward, whatever K."""
+    """Only the inputs are saved for backward, whatever K (edge_index: for a
+    differentiable backward, see test_double_backward*)."""
     edge_index, edge_weight = random_operator(40, 3, seed=12)
     x, w0, w, _ = parameters(40, 3, 12, 4, 4)
     x.requires_grad_()
@@ -301,7 +336,8 @@ def test_saves_no_chebyshev_terms():
     with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t) or t, lambda t: t):
         acs_chebyshev(x, edge_index, edge_weight, w0.requires_grad_(), w.requires_grad_())
     ptrs = {t.untyped_storage().data_ptr() for t in saved}
-    assert ptrs <= {t.untyped_storage().data_ptr() for t in (x, w0, w, edge_weight)}
+    assert ptrs <= {t.untyped_storage().data_ptr()
+                    for t in (x, w0, w, edge_weight, edge_index)}
 
 
 def test_cache_entries_die_with_their_tensors():

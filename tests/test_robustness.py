@@ -611,7 +611,8 @@ def test_transform_accepts_int32_faces_and_float64_positions():
     b = ALBOTransform(num_angles=2)(Data(pos=torch.tensor(pos, dtype=torch.float32).double(),
                                          face=torch.tensor(face.T, dtype=torch.int32)))
     assert torch.equal(a.albo_index, b.albo_index)
-    torch.testing.assert_close(a.albo_weight, b.albo_weight)
+    assert b.albo_weight.dtype == torch.float64  # the weights follow pos's dtype
+    torch.testing.assert_close(a.albo_weight, b.albo_weight.float())
 
 
 @IGNORE_MESH_WARNINGS

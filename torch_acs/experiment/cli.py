@@ -34,7 +34,7 @@ def add_config_arguments(parser: argparse.ArgumentParser,
     from torch_acs.models import MODELS
 
     shown = {**{f.name: f.default for f in dataclasses.fields(RunConfig)}, **(defaults or {})}
-    choices = {"model": tuple(MODELS), "dataset": tuple(DATASETS)}
+    choices = {"model": tuple(MODELS), "dataset": tuple(DATASETS), "test_dataset": tuple(DATASETS)}
     for f in dataclasses.fields(RunConfig):
         kind = _base_type(f.type)
         help_ = f"{f.metadata['help']} (default: {shown[f.name]!r})"

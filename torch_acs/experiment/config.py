@@ -26,10 +26,28 @@ from typing import Any, Dict, Iterable, Mapping, Optional
 
 from torch_acs.utils.machine import available_cores
 
-__all__ = ["RunConfig", "resume_policy", "available_cores", "INPUTS"]
+__all__ = ["RunConfig", "resume_policy", "available_cores", "INPUTS", "SPECTRAL_INPUTS",
+           "input_tokens"]
 
-#: Vertex inputs: the paper's constant 1, or centred coordinates.
+#: Vertex inputs.  ``const``: the paper's constant 1; ``xyz``: coordinates
+#: centred at their mean (metres); or a ``+``-joined list of ``nxyz``
+#: (coordinates centred at the area centroid, over sqrt(area)), ``hks`` and
+#: ``wks`` (heat / wave kernel signatures,
+#: :class:`torch_acs.transforms.SpectralFeatures`), e.g. ``hks+nxyz``.
 INPUTS = ("const", "xyz")
+SPECTRAL_INPUTS = ("nxyz", "hks", "wks")
+
+
+def input_tokens(value: str):
+    """The parts of an ``input`` value; :class:`ValueError` for an unknown one."""
+    if value in INPUTS:
+        return (value,)
+    tokens = tuple(value.split("+"))
+    bad = [t for t in tokens if t not in SPECTRAL_INPUTS]
+    if bad or len(set(tokens)) != len(tokens):
+        raise ValueError(f"input must be one of {INPUTS} or a '+'-joined list of distinct "
+                         f"{SPECTRAL_INPUTS} (got {value!r})")
+    return tokens
 
 
 def _f(default, help: str, resume: str = "fixed", **kw):
@@ -42,7 +60,8 @@ class RunConfig:
     # what is trained
     model: str = _f("acscnn", "registered model name (torch_acs.models.MODELS)")
     dataset: str = _f("faust", "registered dataset name (torch_acs.experiment.DATASETS)")
-    input: str = _f("const", "vertex input: " + ", ".join(INPUTS), choices=INPUTS)
+    input: str = _f("const", "vertex input: const, xyz, or a '+'-joined list of nxyz, hks, wks "
+                              "(e.g. hks+nxyz)")
     # schedule
     epochs: int = _f(100, "number of epochs", resume="grow")
     lr: Optional[float] = _f(None, "Adam learning rate (default: the model's, e.g. 0.01 for "
@@ -59,6 +78,20 @@ class RunConfig:
     reprocess: bool = _f(False, "rebuild the processed dataset cache", resume="free")
     geodesic_cache: Optional[str] = _f(None, "folder for the reference geodesic matrix",
                                        resume="free")
+    test_dataset: Optional[str] = _f(None, "registered dataset of the test shapes (default: "
+                                           "--dataset); its reference must be the same")
+    test_root: Optional[str] = _f(None, "location of the test dataset (default: its own)",
+                                  resume="free")
+    reference: Optional[str] = _f(None, "reference mesh file of datasets that need one "
+                                        "(folder); FAUST_r: the MPI-FAUST root of its template",
+                                  resume="free")
+    remesh: int = _f(0, "remesh every shape isotropically to about this many vertices "
+                        "before anything else (0: off; predictions are scored on the "
+                        "original vertices)")
+    remesh_variants: int = _f(1, "random remeshes of every training shape (augmentation; "
+                                 "the first is the deterministic one)")
+    remesh_jitter: float = _f(0.15, "relative jitter of the target edge length of the extra "
+                                    "remesh variants")
     train_limit: Optional[int] = _f(None, "use only the first N train shapes")
     test_limit: Optional[int] = _f(None, "use only the first N test shapes")
     synthetic_train: int = _f(40, "synthetic: train shapes")
@@ -110,6 +143,10 @@ class RunConfig:
         spec = get_model(self.model)
         if self.epochs < 0:
             raise ValueError(f"epochs must be >= 0 (got {self.epochs})")
+        input_tokens(self.input)
+        if self.remesh < 0 or self.remesh_variants < 1:
+            raise ValueError(f"remesh must be >= 0 and remesh_variants >= 1 (got "
+                             f"{self.remesh}, {self.remesh_variants})")
         cfg = dataclasses.replace(self)
         if cfg.lr is None:
             cfg.lr = spec.lr

@@ -1,21 +1,24 @@
-"""Datasets of the experiments, by name.
+"""Datasets of the experiments, by name, and the pre-processing of a run.
 
-Every entry of :data:`DATASETS` turns a :class:`~torch_acs.experiment.RunConfig`
-into :class:`ExperimentData`: lists of pre-processed train and test shapes,
-the reference mesh whose vertices are the classes, and a description.  A new
-dataset plugs in with one :func:`register_dataset` call::
+Every entry of :data:`DATASETS` loads one split of a dataset, pre-processed
+by a given transform, together with its reference mesh (whose vertices are
+the classes).  A new dataset plugs in with one :func:`register_dataset` call::
 
-    def load_mine(cfg, pre_transform):
-        train = MyDataset(cfg.root, "train", pre_transform=pre_transform)
-        test = MyDataset(cfg.root, "test", pre_transform=pre_transform)
-        return list(train), list(test), train.reference, {"root": cfg.root}
+    def load_mine(cfg, split, pre_transform, root):
+        ds = MyDataset(root or "data/mine", split, pre_transform=pre_transform)
+        return [ds[i] for i in range(len(ds))], ds.reference, {"root": str(ds.root)}
 
     register_dataset(DatasetSpec("mine", load_mine, "my meshes"))
 
 Each shape is a :class:`~torch_geometric.data.Data` with ``y`` (the reference
-vertex of every vertex) and whatever the shared pre-transform
-(:func:`torch_acs.transforms.shared_pre_transform`) adds; :func:`load_data`
-then sets ``x`` from ``cfg.input`` and applies the train/test limits.
+vertex of every vertex, ``-1`` where unknown) and what the run's
+pre-transform adds (:func:`pre_transforms`): optionally an isotropic remesh
+(``cfg.remesh``; the original labels kept in ``orig_y`` and the map back in
+``orig_index`` / ``orig_bary``), then
+:func:`torch_acs.transforms.shared_pre_transform`, then the spectral input
+features if ``cfg.input`` asks for them.  :func:`load_data` sets ``x`` and
+applies the train/test limits; the test split may come from another dataset
+with the same reference (``cfg.test_dataset``).
 """
 from __future__ import annotations
 
@@ -25,13 +28,15 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import torch
 from torch_geometric.data import Data
+from torch_geometric.transforms import BaseTransform, Compose
 
-from .config import RunConfig
+from .config import INPUTS, RunConfig, input_tokens
 
 __all__ = ["ExperimentData", "DatasetSpec", "DATASETS", "register_dataset", "get_dataset",
-           "load_data", "with_input", "pre_transform_for"]
+           "load_data", "with_input", "pre_transform_for", "spectral_features", "input_channels",
+           "KeepOriginalLabels"]
 
-Loader = Callable[[RunConfig, Callable], Tuple[List[Data], List[Data], Data, Dict[str, Any]]]
+Loader = Callable[[RunConfig, str, Callable, Optional[str]], Tuple[List[Data], Data, Dict[str, Any]]]
 
 
 @dataclass
@@ -55,7 +60,9 @@ class ExperimentData:
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    """A registered dataset: ``loader(cfg, pre_transform) -> (train, test, reference, info)``."""
+    """A registered dataset: ``loader(cfg, split, pre_transform, root) -> (shapes,
+    reference, info)`` for ``split`` in ``("train", "test")``; ``root`` is the
+    location given on the command line or :obj:`None` (the dataset's default)."""
     name: str
     loader: Loader
     description: str = ""
@@ -73,46 +80,101 @@ def register_dataset(spec: DatasetSpec, replace: bool = False) -> DatasetSpec:
 
 
 def get_dataset(name: str) -> DatasetSpec:
+    """The :class:`DatasetSpec` called ``name``, or a :class:`ValueError` listing the choices."""
     try:
         return DATASETS[name]
     except KeyError:
         raise ValueError(f"unknown dataset {name!r}; choose one of {', '.join(DATASETS)}") from None
 
 
-def pre_transform_for(cfg: RunConfig) -> Callable:
-    """The shared pre-transform with the run's operator settings."""
+class KeepOriginalLabels(BaseTransform):
+    """Copies ``data.y`` to ``data.orig_y`` (before a remesh replaces ``y``)."""
+
+    def forward(self, data: Data) -> Data:
+        if getattr(data, "y", None) is not None:
+            data.orig_y = data.y.clone()
+        return data
+
+
+def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0) -> Callable:
+    """The run's pre-transform of one split: ``[remesh] -> shared_pre_transform ->
+    [spectral features]``.  Training variant ``v >= 1`` remeshes with a jittered
+    target edge length (seeded by ``(cfg.seed, v)``); variant 0 and the test
+    split use the deterministic remesh."""
     from torch_acs.transforms import shared_pre_transform
 
-    return shared_pre_transform(alpha=cfg.alpha, num_angles=cfg.num_angles,
-                                curvature_smoothing=cfg.curvature_smoothing,
-                                directions=cfg.directions)
+    steps: List[Callable] = []
+    if cfg.remesh:
+        from torch_acs.transforms.remesh import RemeshTransform
+
+        jitter = cfg.remesh_jitter if variant else 0.0
+        steps += [KeepOriginalLabels(),
+                  RemeshTransform(num_vertices=cfg.remesh, length_jitter=jitter,
+                                  seed=(1000 * cfg.seed + variant) if variant else None,
+                                  keep_map=split == "test")]
+    steps.append(shared_pre_transform(alpha=cfg.alpha, num_angles=cfg.num_angles,
+                                      curvature_smoothing=cfg.curvature_smoothing,
+                                      directions=cfg.directions))
+    spectral = spectral_features(cfg.input)
+    if spectral is not None:
+        steps.append(spectral)
+    return steps[0] if len(steps) == 1 else Compose(steps)
+
+
+def spectral_features(kind: str):
+    """The :class:`~torch_acs.transforms.SpectralFeatures` of an ``input`` value, or None."""
+    tokens = input_tokens(kind)
+    if tokens[0] in INPUTS:
+        return None
+    from torch_acs.transforms.features import SpectralFeatures
+
+    return SpectralFeatures(features=tuple("xyz" if t == "nxyz" else t for t in tokens))
 
 
 def with_input(data: Data, kind: str) -> Data:
     """A copy of ``data`` whose ``x`` is the run's vertex input: ``"const"``
-    (the pre-transform's ones, or ones), ``"xyz"`` (centred coordinates)."""
+    (the pre-transform's ones, or ones), ``"xyz"`` (centred coordinates), or
+    spectral features (already in ``x`` from the pre-transform)."""
     data = data.clone()
-    if kind == "xyz":
+    tokens = input_tokens(kind)
+    if tokens == ("xyz",):
         data.x = data.pos - data.pos.mean(dim=0, keepdim=True)
-    elif kind == "const":
-        if getattr(data, "x", None) is None:
+    elif tokens == ("const",):
+        if getattr(data, "x", None) is None or data.x.size(-1) != 1:
             data.x = torch.ones(data.num_nodes, 1)
-    else:
-        raise ValueError(f"unknown input {kind!r}")
+    elif getattr(data, "x", None) is None or data.x.size(-1) != input_channels(kind):
+        raise ValueError(f"input {kind!r}: the shapes carry no such features (was the "
+                         f"dataset pre-processed with another pre-transform?)")
     return data
 
 
 def input_channels(kind: str) -> int:
-    return {"const": 1, "xyz": 3}[kind]
+    """Number of input features of an ``input`` value."""
+    tokens = input_tokens(kind)
+    if tokens[0] in INPUTS:
+        return {"const": 1, "xyz": 3}[tokens[0]]
+    return spectral_features(kind).num_features
 
 
 def load_data(cfg: RunConfig) -> ExperimentData:
     """Load (pre-processing and caching on first use) the run's shapes."""
-    train, test, reference, info = get_dataset(cfg.dataset).loader(cfg, pre_transform_for(cfg))
+    train_spec = get_dataset(cfg.dataset)
+    test_spec = get_dataset(cfg.test_dataset or cfg.dataset)
+    train: List[Data] = []
+    for variant in range(cfg.remesh_variants if cfg.remesh else 1):
+        shapes, reference, info = train_spec.loader(cfg, "train",
+                                                    pre_transform_for(cfg, "train", variant),
+                                                    cfg.root)
+        train += shapes[:cfg.train_limit] if cfg.train_limit else shapes
+    test_root = cfg.test_root if cfg.test_dataset else (cfg.test_root or cfg.root)
+    test, test_reference, test_info = test_spec.loader(cfg, "test", pre_transform_for(cfg),
+                                                       test_root)
+    if test_reference.num_nodes != reference.num_nodes or not torch.allclose(
+            test_reference.pos.float(), reference.pos.float(), atol=1e-5):
+        raise ValueError(f"the test dataset {test_spec.name!r} has another reference mesh than "
+                         f"{train_spec.name!r}: their labels do not name the same vertices")
     train = [with_input(d, cfg.input) for d in train]
     test = [with_input(d, cfg.input) for d in test]
-    if cfg.train_limit:
-        train = train[:cfg.train_limit]
     if cfg.test_limit:
         test = test[:cfg.test_limit]
     for split, items in (("train", train), ("test", test)):
@@ -123,6 +185,8 @@ def load_data(cfg: RunConfig) -> ExperimentData:
                 d.name = f"{split}_{i:03d}"
     info = {"name": cfg.dataset, **info, "num_train": len(train), "num_test": len(test),
             "num_nodes": int(reference.num_nodes)}
+    if cfg.test_dataset:
+        info["test"] = {"name": test_spec.name, **test_info}
     return ExperimentData(train, test, reference, info)
 
 
@@ -130,36 +194,78 @@ def _cache(cfg: RunConfig, sub: str) -> Optional[Path]:
     return Path(cfg.cache).expanduser() / sub if cfg.cache else None
 
 
-def _load_faust(cfg: RunConfig, pre):
+def _load_faust(cfg: RunConfig, split: str, pre, root):
     from torch_acs.datasets.faust import FAUST, default_faust_root, load_faust_mesh
 
-    root = Path(cfg.root).expanduser() if cfg.root else default_faust_root()
+    root = Path(root).expanduser() if root else default_faust_root()
     kwargs = dict(pre_transform=pre, log=cfg.progress, force_reload=cfg.reprocess)
     if cfg.cache:
         kwargs["processed_dir"] = _cache(cfg, "faust")
-    train = FAUST(root, "train", **kwargs)
-    test = FAUST(root, "test", **kwargs)
-    info = {"root": str(train.source.location), "processed": str(train.processed_path),
+    ds = FAUST(root, split, **kwargs)
+    info = {"root": str(ds.source.location), "processed": str(ds.processed_path),
             "reference": "tr_reg_000"}
-    return ([train[i] for i in range(len(train))], [test[i] for i in range(len(test))],
-            load_faust_mesh(0, root), info)
+    return [ds[i] for i in range(len(ds))], load_faust_mesh(0, root), info
 
 
-def _load_synthetic(cfg: RunConfig, pre):
+def _load_synthetic(cfg: RunConfig, split: str, pre, root):
     from torch_acs.datasets.synthetic import SyntheticCorrespondence
 
-    kwargs = dict(num_train=cfg.synthetic_train, num_test=cfg.synthetic_test,
-                  num_vertices=cfg.synthetic_vertices, seed=cfg.synthetic_seed,
-                  pre_transform=pre, root=_cache(cfg, "synthetic"), force_reload=cfg.reprocess)
-    train = SyntheticCorrespondence(split="train", **kwargs)
-    test = SyntheticCorrespondence(split="test", **kwargs)
+    ds = SyntheticCorrespondence(split=split, num_train=cfg.synthetic_train,
+                                 num_test=cfg.synthetic_test,
+                                 num_vertices=cfg.synthetic_vertices, seed=cfg.synthetic_seed,
+                                 pre_transform=pre, root=_cache(cfg, "synthetic"),
+                                 force_reload=cfg.reprocess)
     info = {"num_vertices": cfg.synthetic_vertices, "synthetic_seed": cfg.synthetic_seed,
             "reference": "template"}
-    return ([train[i] for i in range(len(train))], [test[i] for i in range(len(test))],
-            train.template, info)
+    return [ds[i] for i in range(len(ds))], ds.template, info
 
 
 register_dataset(DatasetSpec("faust", _load_faust,
                              "MPI-FAUST registrations, 80 train / 20 test, tr_reg_000 reference"))
 register_dataset(DatasetSpec("synthetic", _load_synthetic,
                              "generated articulated shapes (no download)"))
+
+
+def _processed(cfg: RunConfig, name: str) -> Dict[str, Any]:
+    return {"processed_dir": _cache(cfg, name)} if cfg.cache else {}
+
+
+def _load_faust_r(cfg: RunConfig, split: str, pre, root):
+    from torch_acs.datasets import FAUSTRemeshed
+
+    ds = FAUSTRemeshed(root, split, faust_root=cfg.reference, pre_transform=pre,
+                       log=cfg.progress, force_reload=cfg.reprocess, **_processed(cfg, "faust_r"))
+    return ([ds[i] for i in range(len(ds))], ds.reference,
+            {"root": str(ds.location), "reference": "tr_reg_000 (FAUST template)"})
+
+
+def _load_scape(cfg: RunConfig, split: str, pre, root):
+    from torch_acs.datasets import SCAPE
+
+    ds = SCAPE(root, split, pre_transform=pre, log=cfg.progress, force_reload=cfg.reprocess,
+               **_processed(cfg, "scape"))
+    return ([ds[i] for i in range(len(ds))], ds.reference,
+            {"root": str(ds.location), "reference": "mesh000", "split_seed": 0,
+             "train_fraction": 0.7})
+
+
+def _load_folder(cfg: RunConfig, split: str, pre, root):
+    from torch_acs.datasets import MeshCorrespondenceFolder
+
+    if not root or not cfg.reference:
+        raise ValueError("dataset 'folder' needs --root (the mesh folder) and --reference "
+                         "(the reference mesh file)")
+    ds = MeshCorrespondenceFolder(root, cfg.reference, split=split, pre_transform=pre,
+                                  log=cfg.progress, force_reload=cfg.reprocess,
+                                  **_processed(cfg, "folder"))
+    return ([ds[i] for i in range(len(ds))], ds.reference,
+            {"root": str(root), "reference": str(cfg.reference)})
+
+
+register_dataset(DatasetSpec("faust_r", _load_faust_r,
+                             "FAUST remeshed independently (~5k vertices each), 80 / 20, "
+                             "labels to the FAUST template"))
+register_dataset(DatasetSpec("scape", _load_scape,
+                             "SCAPE, 70 poses, random 70/30 split (seed 0), mesh000 reference"))
+register_dataset(DatasetSpec("folder", _load_folder,
+                             "your meshes: a folder with label files and a reference mesh"))

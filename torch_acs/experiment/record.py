@@ -22,7 +22,6 @@ from .config import RunConfig
 __all__ = ["RESULT_FORMAT", "machine_info", "cpu_model", "princeton_summary", "result_record"]
 
 RESULT_FORMAT = "torch_acs-correspondence-result/1"
-_REPO = Path(__file__).resolve().parents[2]
 
 
 def machine_info(device: torch.device) -> Dict[str, Any]:
@@ -47,12 +46,16 @@ def machine_info(device: torch.device) -> Dict[str, Any]:
         pass
     if device.type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
-    try:
-        info["git_commit"] = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=_REPO, capture_output=True, text=True,
-            timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        info["git_commit"] = None
+    from torch_acs.datasets.base import source_checkout
+
+    checkout, info["git_commit"] = source_checkout(), None
+    if checkout is not None:  # an installed package has no commit to record
+        try:
+            info["git_commit"] = subprocess.run(
+                ["git", "rev-parse", "HEAD"], cwd=checkout, capture_output=True, text=True,
+                timeout=10).stdout.strip() or None
+        except (OSError, subprocess.SubprocessError):
+            pass
     return info
 
 

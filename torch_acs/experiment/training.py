@@ -38,7 +38,7 @@ from .config import RunConfig
 from .data import ExperimentData, input_channels, load_data
 from .record import machine_info, princeton_summary, result_record
 
-__all__ = ["train", "build_run_model", "make_optimiser", "train_epoch", "predict",
+__all__ = ["train", "build_run_model", "make_optimiser", "train_epoch", "predict", "targets",
            "resolve_device", "flush_denormal_enabled", "Logger", "RunError"]
 
 
@@ -60,6 +60,7 @@ class Logger:
 
 
 def resolve_device(name: str) -> torch.device:
+    """``"auto"`` (CUDA when available, else CPU) or a device name; an error if CUDA is missing."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(name)
@@ -74,6 +75,7 @@ def flush_denormal_enabled() -> bool:
 
 
 def build_run_model(cfg: RunConfig, num_classes: int) -> torch.nn.Module:
+    """The registered model of ``cfg`` with its options, for ``num_classes`` reference vertices."""
     from torch_acs.models import build_model
 
     return build_model(cfg.model, num_classes, input_channels(cfg.input), **cfg.model_options())
@@ -109,24 +111,41 @@ def train_epoch(model, opt, train: List, epoch: int, seed: int, progress: bool):
         data = train[index]
         opt.zero_grad(set_to_none=True)
         out = model(data)
-        loss = F.cross_entropy(out, data.y)
+        loss = F.cross_entropy(out, data.y, ignore_index=-1)  # -1: unlabelled vertex
         loss.backward()
         opt.step()
         total_loss += float(loss.detach())
-        correct += int((out.detach().argmax(dim=1) == data.y).sum())
-        count += data.y.numel()
+        labelled = data.y >= 0
+        correct += int((out.detach().argmax(dim=1)[labelled] == data.y[labelled]).sum())
+        count += int(labelled.sum())
         bar.set_postfix(loss=f"{total_loss / (bar.n + 1):.4f}")
     bar.close()
-    return total_loss / len(train), correct / count
+    return total_loss / len(train), correct / max(count, 1)
+
+
+def targets(data) -> torch.Tensor:
+    """The labels a shape is scored against: those of its original vertices
+    (``orig_y``) when it was remeshed, else ``y``."""
+    return getattr(data, "orig_y", None) if getattr(data, "orig_y", None) is not None else data.y
 
 
 @torch.no_grad()
 def predict(model, shapes, device, progress: bool = False) -> List[torch.Tensor]:
-    """Argmax predictions of every shape (int64 ``[N_s]`` each, on the CPU)."""
+    """Argmax predictions of every shape (int64 on the CPU); for a remeshed
+    shape, on its original vertices (class scores carried back barycentrically,
+    :func:`torch_acs.transforms.remesh.to_original_vertices`)."""
+    from torch_acs.transforms.remesh import to_original_vertices
+
     model.eval()
-    return [model(d.to(device)).argmax(dim=1).cpu()
-            for d in tqdm(shapes, desc="eval", leave=False,
-                          disable=None if progress else True, unit="shape")]
+    preds = []
+    for d in tqdm(shapes, desc="eval", leave=False, disable=None if progress else True,
+                  unit="shape"):
+        d = d.to(device)
+        scores = model(d)
+        if getattr(d, "orig_index", None) is not None:
+            scores = to_original_vertices(scores, d.orig_index, d.orig_bary)
+        preds.append(scores.argmax(dim=1).cpu())
+    return preds
 
 
 def train(config: RunConfig, *, resume: bool = False, overwrite: bool = False,
@@ -299,7 +318,7 @@ class _Evaluator:
 
     def __init__(self, cfg: RunConfig, data: ExperimentData, log: Logger):
         self.cfg, self.data, self.log = cfg, data, log
-        self.targets = [d.y.cpu() for d in data.test]
+        self.targets = [targets(d).cpu() for d in data.test]
         self.names = [str(d.name) for d in data.test]
         self._geodesic = None
 

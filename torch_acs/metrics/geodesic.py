@@ -67,7 +67,9 @@ def heat_geodesic_matrix(pos: np.ndarray, face: np.ndarray, progress: bool = Tru
     Returns:
         ``[N, N]`` float32 matrix, row ``i`` holding the distances from vertex ``i``.
     """
-    import potpourri3d as pp3d
+    from ..utils.imports import optional_import
+
+    pp3d = optional_import("potpourri3d", "benchmark", "geodesic distances")
 
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     face = np.ascontiguousarray(face, dtype=np.int64)

@@ -1,3 +1,4 @@
+"""Correspondence networks: ACSCNN, the PyG baselines, and the model registry."""
 from .acscnn import ACSCNN
 from .registry import MODELS, ModelSpec, build_model, get_model, model_names, register_model
 

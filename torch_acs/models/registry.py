@@ -64,6 +64,7 @@ def register_model(spec: ModelSpec, replace: bool = False) -> ModelSpec:
 
 
 def model_names() -> Tuple[str, ...]:
+    """Names of the registered models, in registration order."""
     return tuple(MODELS)
 
 

@@ -45,13 +45,22 @@ that keeps no Chebyshev term for the backward pass:
     than ``C_out``, e.g. a first layer on 1 input channel).
 
 * **Caching.** The CSR index arrays depend only on ``edge_index`` and are
-  cached per tensor (identity and version counter, weakly referenced: an
-  entry dies with its tensor; at most 4 entries); the CSR values per
-  ``edge_weight`` tensor likewise, so all layers of a network, forward and
-  backward, share one set. Indices are int32 when they fit (what MKL's LP64
+  cached per tensor (looked up by identity and version counter, weakly
+  referenced: an entry dies with its tensor; at most 4 entries); the CSR
+  values per ``edge_weight`` tensor likewise, so all layers of a network,
+  forward and backward, share one set. A hit is only used after its key
+  tensors are compared, element for element, with a copy taken when the entry
+  was built: a change that bypasses the version counter (through ``.data``, a
+  numpy array or DLPack capsule sharing the memory, ``t.data = other``)
+  rebuilds the operators instead of reusing stale ones. The comparison is one
+  pass over ``edge_index`` and ``edge_weight``, far below one sparse product.
+  Indices are int32 when they fit (what MKL's LP64
   interface takes; int64 indices would be converted on every product).
   Nothing is cached for tensors created in inference mode.
-* The backward pass is not itself differentiable (no double backward).
+* **Double backward.** When the backward pass is itself recorded
+  (``create_graph=True``: gradient penalties, Hessian-vector products) it is
+  computed by differentiating :func:`acs_chebyshev_reference` with autograd
+  instead of the fused backward: differentiable again, slower, same numbers.
 * **torch.compile.** Under compilation the fast path is the custom operator
   ``torch_acs::acs_chebyshev`` (a fake kernel gives the output shape; its
   autograd formula calls ``torch_acs::acs_chebyshev_backward``), so dynamo
@@ -81,14 +90,21 @@ from typing import Callable, Iterator, Optional, Tuple
 
 import torch
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 
 __all__ = ["acs_chebyshev", "acs_chebyshev_reference", "propagate_all_angles",
            "clear_operator_cache", "operator_cache_nbytes"]
 
 
 def propagate_all_angles(x: Tensor, edge_index: Tensor, edge_weight: Tensor) -> Tensor:
-    """``[N, H, C] -> [N, H, C]``: apply each ``L~_h`` to its own slice (gather-scatter)."""
+    """``[N, H, C] -> [N, H, C]``: apply each ``L~_h`` to its own slice (gather-scatter).
+
+    Args:
+        x: ``[N, H, C]`` features, one slice per angle.
+        edge_index: ``[2, E]`` (source, target).
+        edge_weight: ``[E, H]``.
+
+    Returns: ``[N, H, C]``, slice ``h`` being ``L~_h x[:, h]``.
+    """
     src, tgt = edge_index[0], edge_index[1]
     msg = x.index_select(0, src) * edge_weight.unsqueeze(-1)
     return torch.zeros_like(x).index_add_(0, tgt, msg)
@@ -283,13 +299,16 @@ class _Operators:
 
 
 class _IdentityCache:
-    """A small LRU keyed by tensor identity and version counter.
+    """A small LRU keyed by tensor identity and version counter, verified by content.
 
     Entries hold weak references to the key tensors: an entry is dropped as
     soon as one of its tensors is freed (so a reused ``id`` never hits a stale
     entry, and operators of meshes no longer in use do not linger), and an
-    in-place change (which bumps ``_version``) misses. Cached values must not
-    reference the key tensors.
+    in-place change (which bumps ``_version``) misses. Changes that leave the
+    version counter alone (``t.data.mul_()``, a numpy view, ``t.data = u``)
+    are caught by comparing the key tensors with the copies stored in the
+    entry (:func:`torch.equal`, plus shape, dtype and device). Cached values
+    must not reference the key tensors.
     """
 
     def __init__(self, maxsize: int):
@@ -304,6 +323,15 @@ class _IdentityCache:
         except RuntimeError:  # inference tensors have no version counter
             return None
 
+    @staticmethod
+    def _copy(t: Tensor):
+        return t.detach().clone()
+
+    @staticmethod
+    def _same(copies, tensors) -> bool:
+        return all(c.shape == t.shape and c.dtype == t.dtype and c.device == t.device
+                   and torch.equal(c, t) for c, t in zip(copies, tensors))
+
     def get(self, tensors, extra, build: Callable):
         key = self._key(tensors, extra)
         if key is None or self.maxsize <= 0:
@@ -311,8 +339,8 @@ class _IdentityCache:
         with self._lock:
             hit = self._data.get(key)
             if hit is not None:
-                refs, value = hit
-                if all(r() is t for r, t in zip(refs, tensors)):
+                refs, copies, value = hit
+                if all(r() is t for r, t in zip(refs, tensors)) and self._same(copies, tensors):
                     self._data.move_to_end(key)
                     return value
                 del self._data[key]
@@ -325,8 +353,9 @@ class _IdentityCache:
             refs = tuple(weakref.ref(t, discard) for t in tensors)
         except TypeError:
             return value
+        copies = tuple(self._copy(t) for t in tensors)
         with self._lock:
-            self._data[key] = (refs, value)
+            self._data[key] = (refs, copies, value)
             while len(self._data) > self.maxsize:
                 self._data.popitem(last=False)
         return value
@@ -336,7 +365,13 @@ class _IdentityCache:
 
     def values(self):
         with self._lock:
-            return [v for refs, v in self._data.values() if all(r() is not None for r in refs)]
+            return [v for refs, _, v in self._data.values() if all(r() is not None for r in refs)]
+
+    def copies_nbytes(self) -> int:
+        """Bytes of the key copies kept for verification."""
+        with self._lock:
+            return sum(c.numel() * c.element_size()
+                       for _, copies, _ in self._data.values() for c in copies)
 
     def clear(self):
         with self._lock:
@@ -354,9 +389,11 @@ def clear_operator_cache():
 
 
 def operator_cache_nbytes() -> int:
-    """Bytes held by the operator caches (index arrays and CSR values)."""
+    """Bytes held by the operator caches (index arrays, CSR values and the
+    copies of the key tensors that every hit is checked against)."""
     return (sum(p.nbytes() for p in _PATTERNS.values())
-            + sum(o.nbytes() for o in _OPERATORS.values()))
+            + sum(o.nbytes() for o in _OPERATORS.values())
+            + _PATTERNS.copies_nbytes() + _OPERATORS.copies_nbytes())
 
 
 def _operators(edge_index: Tensor, edge_weight: Tensor, num_nodes: int,
@@ -531,27 +568,47 @@ def _backward(grad: Tensor, x: Tensor, weight_0: Tensor, weight: Tensor, ops: _O
 
 
 class ACSChebyshevFunction(torch.autograd.Function):
-    """The fast filter; saves only its inputs (``x``, ``Θ``, ``edge_weight``)."""
+    """The fast filter; saves only its inputs (``x``, ``Θ``, ``edge_weight``).
+
+    Its backward is the fused one; when the backward itself is recorded
+    (``create_graph=True``, e.g. a gradient penalty), it is instead computed
+    by differentiating :func:`acs_chebyshev_reference` with plain autograd,
+    which is differentiable again (slower, same numbers)."""
 
     @staticmethod
     def forward(ctx, x, weight_0, weight, edge_weight, ops, gemm_dtype, forward_mode,
-                backward_mode):
+                backward_mode, edge_index):
         gemm = _Gemm(gemm_dtype)
         out = _forward(x, weight_0, weight, ops, edge_weight, gemm, forward_mode)
-        ctx.save_for_backward(x, weight_0, weight, edge_weight)
+        ctx.save_for_backward(x, weight_0, weight, edge_weight, edge_index)
         ctx.ops, ctx.gemm, ctx.backward_mode = ops, gemm, backward_mode
         return out
 
     @staticmethod
-    @once_differentiable
     def backward(ctx, grad_out):
-        x, weight_0, weight, edge_weight = ctx.saved_tensors
+        x, weight_0, weight, edge_weight, edge_index = ctx.saved_tensors
         need_x, need_w0, need_w = ctx.needs_input_grad[:3]
+        if torch.is_grad_enabled():  # create_graph=True: a differentiable backward
+            return _differentiable_backward(grad_out, x, weight_0, weight, edge_weight,
+                                            edge_index, (need_x, need_w0, need_w))
         with torch.autocast(grad_out.device.type, enabled=False):
             gx, gw0, gw = _backward(grad_out.contiguous().to(x.dtype), x, weight_0, weight,
                                     ctx.ops, edge_weight, ctx.gemm, ctx.backward_mode,
                                     need_x, need_w0, need_w)
-        return gx, gw0, gw, None, None, None, None, None
+        return gx, gw0, gw, None, None, None, None, None, None
+
+
+def _differentiable_backward(grad_out, x, weight_0, weight, edge_weight, edge_index, needs):
+    """``(dx, dΘ_0, dΘ)`` as functions of the inputs and of ``grad_out``, by plain autograd."""
+    with torch.enable_grad(), torch.autocast(grad_out.device.type, enabled=False):
+        inputs = [t if t.requires_grad else t.detach().requires_grad_(True)
+                  for t in (x, weight_0, weight)]
+        out = acs_chebyshev_reference(inputs[0], edge_index, edge_weight, inputs[1], inputs[2])
+        wanted = [t for t, need in zip(inputs, needs) if need]
+        grads = iter(torch.autograd.grad(out, wanted, grad_out.to(out.dtype),
+                                         create_graph=True, allow_unused=True))
+    gx, gw0, gw = (next(grads) if need else None for need in needs)
+    return gx, gw0, gw, None, None, None, None, None, None
 
 
 # --------------------------------------------------------------------------
@@ -664,6 +721,11 @@ def acs_chebyshev(x: Tensor, edge_index: Tensor, edge_weight: Tensor,
     """The filter (same contract as :func:`acs_chebyshev_reference`).
 
     Args:
+        x: ``[N, C_in]``.
+        edge_index: ``[2, E]`` (source, target).
+        edge_weight: ``[E, H]``.
+        weight_0: ``[C_in, C_out]``.
+        weight: ``[K-1, H, C_in, C_out]``.
         gemm_dtype: run the dense products in this dtype (e.g.
             :obj:`torch.bfloat16`); default: the autocast dtype inside
             :obj:`torch.autocast`, else the input dtype.
@@ -672,9 +734,16 @@ def acs_chebyshev(x: Tensor, edge_index: Tensor, edge_weight: Tensor,
         forward_mode: ``"auto"``, ``"recurrence"`` or ``"clenshaw"``.
         backward_mode: ``"auto"``, ``"adjoint"`` or ``"recompute"``.
 
+    Returns: ``[N, C_out]`` in ``x``'s dtype (also under autocast; the layer
+    casts to the autocast dtype).
+
     ``edge_weight.requires_grad`` selects the plain-autograd reference (the
     fast path has no gradient for the operator); so do empty graphs and dtypes
-    without a sparse CSR product on the device.
+    without a sparse CSR product on the device. The backward is differentiable
+    (double backward, through the reference) when recorded with
+    ``create_graph=True``. Under :func:`torch.jit.trace` and
+    :func:`torch.compile` the fast path is the custom operator
+    ``torch_acs::acs_chebyshev``.
     """
     if forward_mode not in ("auto", "recurrence", "clenshaw"):
         raise ValueError(f"forward_mode must be 'auto', 'recurrence' or 'clenshaw' "
@@ -696,9 +765,9 @@ def acs_chebyshev(x: Tensor, edge_index: Tensor, edge_weight: Tensor,
         gemm_dtype = None
     with torch.autocast(x.device.type, enabled=False):
         w = edge_weight if edge_weight.dtype == x.dtype else edge_weight.to(x.dtype)
-        if acs_chebyshev_op is not None and _is_compiling():
+        if acs_chebyshev_op is not None and (_is_compiling() or torch.jit.is_tracing()):
             return acs_chebyshev_op(x, edge_index, w, weight_0.to(x.dtype), weight.to(x.dtype),
                                     gemm_dtype, cache, forward_mode, backward_mode)
         ops = _operators(edge_index, w, num_nodes, cache)
         return ACSChebyshevFunction.apply(x, weight_0.to(x.dtype), weight.to(x.dtype), w, ops,
-                                          gemm_dtype, forward_mode, backward_mode)
+                                          gemm_dtype, forward_mode, backward_mode, edge_index)

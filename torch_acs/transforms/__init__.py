@@ -1,5 +1,10 @@
+"""PyG transforms: the ALBO operators, the shared pre-transform of every model, remeshing
+and spectral input features, parallel pre-processing."""
 from .albo import ALBOTransform
+from .features import SpectralFeatures
 from .parallel import parallel_pre_transform
+from .remesh import RemeshTransform, to_original_vertices
 from .shared import shared_pre_transform
 
-__all__ = ["ALBOTransform", "parallel_pre_transform", "shared_pre_transform"]
+__all__ = ["ALBOTransform", "SpectralFeatures", "RemeshTransform", "to_original_vertices",
+           "parallel_pre_transform", "shared_pre_transform"]

@@ -7,7 +7,7 @@ from typing import Optional
 
 import numpy as np
 import torch
-from torch_geometric.data import Data
+from torch_geometric.data import Batch, Data
 from torch_geometric.transforms import BaseTransform
 
 from ..geometry.albo import albo_operators, check_albo_parameters
@@ -26,7 +26,8 @@ class ALBOTransform(BaseTransform):
 
     * :obj:`data.albo_index` :math:`[2, E']`: the directed mesh edges plus one
       self-loop per vertex, as (source, target), sorted by target;
-    * :obj:`data.albo_weight` :math:`[E', H]` (float32):
+    * :obj:`data.albo_weight` :math:`[E', H]`, in :obj:`pos`'s dtype (float32
+      for float32 :obj:`pos`):
       :math:`(\tilde{L}_h x)_i = \sum_{e:\,\mathrm{albo\_index}[1,e]=i}
       \mathrm{albo\_weight}[e,h]\, x_{\mathrm{albo\_index}[0,e]}`,
 
@@ -43,6 +44,19 @@ class ALBOTransform(BaseTransform):
     eigenvalue of :math:`D^{-1/2} S D^{-1/2}` (see
     :mod:`torch_acs.geometry.albo`). :obj:`data.edge_index`, :obj:`data.pos`
     and :obj:`data.face` are left untouched.
+
+    The operators are computed in float64 with NumPy/SciPy on the CPU, then
+    returned on :obj:`pos`'s device and in its dtype. They are constants for
+    autograd: a :obj:`pos` that requires grad raises a :class:`ValueError`
+    (pass :obj:`pos.detach()`) rather than being detached silently.
+
+    Given a :class:`torch_geometric.data.Batch` (e.g. as a :obj:`transform` of a
+    :class:`torch_geometric.loader.DataLoader` batch), the operators are
+    computed per graph (:math:`\lambda^*` is a per-mesh quantity) and collated
+    as :class:`~torch_geometric.data.Batch` would collate them, so
+    :meth:`~torch_geometric.data.Batch.to_data_list` returns each graph with its
+    own :obj:`albo_index` / :obj:`albo_weight`. A plain :class:`Data` whose
+    :obj:`batch` vector holds several graphs raises a :class:`ValueError`.
 
     Malformed input (missing or non-tensor :obj:`pos` / :obj:`face`, float
     faces, :math:`[F, 3]` or quad faces, NaN coordinates, indices out of
@@ -84,13 +98,57 @@ class ALBOTransform(BaseTransform):
         self.cache_dir = cache_dir
 
     def forward(self, data: Data) -> Data:
+        r"""Adds :obj:`albo_index` and :obj:`albo_weight` to :obj:`data` (in place).
+
+        Args:
+            data (torch_geometric.data.Data or torch_geometric.data.Batch): A
+                triangle mesh with :obj:`pos` :math:`[N, 3]` and :obj:`face`
+                :math:`[3, F]`, or a batch of them.
+
+        Returns:
+            The same object, with the operators added.
+        """
+        if isinstance(data, Batch):
+            return self._forward_batch(data)
+        batch = getattr(data, "batch", None)
+        if isinstance(batch, torch.Tensor) and batch.numel() > 0 and \
+                bool((batch != batch[0]).any()):
+            raise ValueError("ALBOTransform got a Data whose `batch` vector holds several "
+                             "graphs; λ* and the operators are per mesh: apply the transform "
+                             "to each graph (e.g. as the dataset's pre_transform) or to a "
+                             "Batch made by Batch.from_data_list / DataLoader")
         pos, face = self._check_data(data)
+        if pos.requires_grad:
+            raise ValueError("data.pos requires grad, but ALBOTransform's operators are "
+                             "computed in NumPy and are not differentiable with respect to "
+                             "pos; set data.pos = data.pos.detach() first (the operators are "
+                             "then constants for autograd)")
         pos_np = pos.detach().cpu().numpy().astype(np.float64)
         face_np = face.detach().cpu().numpy().T.astype(np.int64)
         index, weight = self._operators(pos_np, face_np)
-        data.albo_index = torch.from_numpy(index).to(torch.long)
-        data.albo_weight = torch.from_numpy(weight).to(torch.float32)
+        data.albo_index = torch.from_numpy(np.asarray(index)).to(device=pos.device,
+                                                                 dtype=torch.long)
+        data.albo_weight = torch.from_numpy(np.asarray(weight)).to(device=pos.device,
+                                                                   dtype=pos.dtype)
         return data
+
+    def _forward_batch(self, batch: Batch) -> Batch:
+        """Per-graph operators of a :class:`Batch`, collated into it."""
+        slices = getattr(batch, "_slice_dict", None)
+        if not slices or "pos" not in slices or "face" not in slices:
+            raise ValueError("ALBOTransform got a Batch without the collation record of "
+                             "its pos and face (it was not made by Batch.from_data_list or "
+                             "a DataLoader), so its graphs cannot be told apart; apply the "
+                             "transform to each graph before batching")
+        graphs = [self.forward(graph) for graph in batch.to_data_list()]
+        parts = Batch.from_data_list([
+            Data(albo_index=g.albo_index, albo_weight=g.albo_weight, num_nodes=g.num_nodes)
+            for g in graphs])
+        for key in ("albo_index", "albo_weight"):
+            batch[key] = parts[key]
+            batch._slice_dict[key] = parts._slice_dict[key]
+            batch._inc_dict[key] = parts._inc_dict[key]
+        return batch
 
     @staticmethod
     def _check_data(data: Data):

@@ -42,8 +42,9 @@ def transfer_colors(reference_colors, pred) -> np.ndarray:
 def scalar_colors(values, cmap: str = "YlOrRd", vmin: Optional[float] = None,
                   vmax: Optional[float] = None) -> np.ndarray:
     """``[N, 3]`` RGB of ``values`` through a matplotlib colour map, clipped to ``[vmin, vmax]``."""
-    import matplotlib
+    from ..utils.imports import optional_import
 
+    matplotlib = optional_import("matplotlib", "benchmark", "colour maps")
     values = np.asarray(values, dtype=np.float64)
     vmin = float(np.nanmin(values)) if vmin is None else float(vmin)
     vmax = float(np.nanmax(values)) if vmax is None else float(vmax)

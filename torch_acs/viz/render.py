@@ -281,7 +281,9 @@ def render_open3d(meshes: Sequence[tuple], aspect: float, px: int = 512,
     whether with a new renderer or a cleared scene, so a figure is one render
     and a process should draw one Open3D figure.)
     """
-    import open3d as o3d
+    from ..utils.imports import optional_import
+
+    o3d = optional_import("open3d", "open3d", "the Open3D renderer")
     from open3d.visualization import rendering
 
     gap = 0.6  # > one border face, in units of the half-height
@@ -349,8 +351,9 @@ def render_panels(path, panels: Sequence[dict], ncols: Optional[int] = None,
     arrows; both backends). ``colorbar``: ``{"cmap", "vmin", "vmax",
     "label"}`` for a shared colour bar. Returns the figure's size in pixels.
     """
-    import matplotlib
+    from ..utils.imports import optional_import
 
+    matplotlib = optional_import("matplotlib", "benchmark", "matplotlib figures")
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 

@@ -1,0 +1,106 @@
+"""Package metadata: installable beside any recent torch, licensed, PyPI-ready."""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+packaging = pytest.importorskip("packaging.requirements")
+from packaging.requirements import Requirement  # noqa: E402
+from packaging.version import Version  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dist():
+    """The keyword arguments setup.py passes to ``setuptools.setup`` (nothing is built)."""
+    import os
+    import runpy
+    import types
+
+    import setuptools
+
+    captured = {}
+    cwd, real_setup = os.getcwd(), setuptools.setup
+    os.chdir(ROOT)
+    setuptools.setup = lambda **kwargs: captured.update(kwargs)
+    try:
+        runpy.run_path(str(ROOT / "setup.py"), run_name="__main__")
+    finally:
+        setuptools.setup = real_setup
+        os.chdir(cwd)
+    return types.SimpleNamespace(**captured)
+
+
+def _requirement(dist, name):
+    for line in dist.install_requires:
+        req = Requirement(line)
+        if req.name.replace("_", "-") == name:
+            return req
+    raise AssertionError(f"{name} is not in install_requires")
+
+
+def test_torch_has_a_floor_and_no_cap(dist):
+    spec = _requirement(dist, "torch").specifier
+    assert all(s.operator == ">=" for s in spec), f"torch must only have a floor (got {spec})"
+    for version in ("2.13.0", "2.14.1", "2.15.0", "3.0.0"):
+        assert spec.contains(Version(version)), f"torch {version} would not install ({spec})"
+    assert not spec.contains(Version("1.13.1"))
+
+
+def test_setup_script_pins_the_cpu_torch_first():
+    script = (ROOT / "scripts" / "setup_env.sh").read_text()
+    pin = script.index('"torch==2.13.0"')
+    assert pin < script.index('install -q -e'), "torch must be installed before the package"
+
+
+def test_license_file_and_metadata(dist):
+    text = (ROOT / "LICENSE").read_text()
+    assert text.startswith("MIT License")
+    assert re.search(r"Copyright \(c\) \d{4} torch_acs developers", text)
+    assert dist.license == "MIT"
+    assert "LICENSE" in (dist.license_files or [])
+
+
+def test_classifiers_and_urls(dist):
+    classifiers = dist.classifiers
+    assert any(c.startswith("Programming Language :: Python :: 3.") for c in classifiers)
+    assert any(c.startswith("Topic :: Scientific/Engineering") for c in classifiers)
+    urls = dist.project_urls
+    assert {"Source", "Issues", "Documentation"} <= set(urls)
+    assert all(u.startswith("https://") for u in urls.values())
+
+
+def test_long_description_links_are_absolute(dist):
+    text = dist.long_description
+    assert "docs/img/albo_kernels.png" in text
+    targets = re.findall(r"!?\[[^\]]*\]\(([^)\s]+)\)", text)
+    assert targets
+    relative = [t for t in targets if not re.match(r"https?://|#", t)]
+    assert not relative, f"relative links on PyPI: {relative}"
+    images = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text)
+    assert images and all(i.startswith("https://raw.githubusercontent.com/") for i in images)
+    # the README itself keeps its relative links (they work on the repository page)
+    assert "](docs/img/" in (ROOT / "README.md").read_text(encoding="utf-8")
+
+
+def test_pretrained_weights_are_package_data(dist):
+    assert dist.package_data.get("torch_acs.pretrained") == ["weights/*.pt"]
+    assert "torch_acs.pretrained" in dist.packages
+
+
+def test_optional_dependencies_are_not_imported_eagerly():
+    """Importing every subpackage pulls in none of the optional dependencies."""
+    code = (
+        "import sys, importlib, pkgutil, torch_acs\n"
+        "for m in pkgutil.iter_modules(torch_acs.__path__):\n"
+        "    if m.ispkg: importlib.import_module('torch_acs.' + m.name)\n"
+        "print(' '.join(sorted(n for n in ('potpourri3d', 'matplotlib', 'open3d', 'pymeshlab')\n"
+        "               if n in sys.modules)))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, env={"OMP_NUM_THREADS": "1",
+                                                      "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"imported at import time: {out.stdout}"

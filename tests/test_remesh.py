@@ -1,0 +1,164 @@
+"""Isotropic remeshing, closest-point maps and RemeshTransform (issue 12)."""
+import numpy as np
+import pytest
+import torch
+
+from torch_acs.geometry import primitives
+from torch_acs.geometry.remesh import (carry_labels, closest_point_map, closest_points,
+                                       edge_lengths, interpolate_values, isotropic_remesh,
+                                       point_triangle_barycentric, resolution_edge_length)
+
+pytest.importorskip("gpytoolbox")
+
+
+def brute_closest(pos, face, q):
+    """Independent reference: dense sampling of every triangle (fine barycentric grid)."""
+    n = 30
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    keep = i + j <= n
+    w = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], 1) / n  # [S, 3]
+    pts = np.einsum("sc,fcd->fsd", w, pos[face]).reshape(-1, 3)
+    d = np.linalg.norm(pts[None] - q[:, None], axis=2)
+    return d.min(axis=1)
+
+
+def test_point_triangle_regions():
+    a, b, c = np.array([0.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
+    cases = {  # query -> expected closest point
+        (0.2, 0.3, 0.5): (0.2, 0.3, 0.0),      # interior, above the plane
+        (-1.0, -1.0, 0.2): (0.0, 0.0, 0.0),    # vertex A
+        (2.0, -0.5, 0.0): (1.0, 0.0, 0.0),     # vertex B
+        (-0.3, 3.0, 0.0): (0.0, 1.0, 0.0),     # vertex C
+        (0.5, -2.0, 1.0): (0.5, 0.0, 0.0),     # edge AB
+        (-2.0, 0.4, 0.0): (0.0, 0.4, 0.0),     # edge AC
+        (1.0, 1.0, -0.3): (0.5, 0.5, 0.0),     # edge BC
+    }
+    q = np.array(list(cases), float)
+    want = np.array(list(cases.values()), float)
+    m = len(q)
+    w = point_triangle_barycentric(q, np.tile(a, (m, 1)), np.tile(b, (m, 1)), np.tile(c, (m, 1)))
+    assert (w >= 0).all() and np.allclose(w.sum(1), 1)
+    got = w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_closest_points_sphere_and_torus():
+    rng = np.random.default_rng(0)
+    # Unit icosphere: radial projection is close to the truth; the exact reference
+    # is brute force over densely sampled triangles.
+    pos, face = primitives.icosphere(1)
+    q = rng.normal(size=(40, 3))
+    q *= rng.uniform(0.3, 2.0, size=(40, 1)) / np.linalg.norm(q, axis=1, keepdims=True)
+    pts, fi, bary = closest_points(pos, face, q)
+    d = np.linalg.norm(pts - q, axis=1)
+    ref = brute_closest(pos, face, q)
+    assert (d <= ref + 1e-12).all()            # never worse than the dense sampling
+    assert np.abs(d - ref).max() < 5e-3        # and as good up to its resolution
+    # the barycentric coordinates reproduce the returned point
+    np.testing.assert_allclose(np.einsum("qc,qcd->qd", bary, pos[face[fi]]), pts, atol=1e-12)
+    # distance from the sphere of radius ~1 (inscribed polyhedron): |1 - |q|| within mesh error
+    assert np.abs(d - np.abs(1 - np.linalg.norm(q, axis=1))).max() < 0.2
+
+    tpos, tface = primitives.torus(16, 8)
+    q = tpos[rng.choice(len(tpos), 30)] + 0.1 * rng.normal(size=(30, 3))
+    pts, fi, bary = closest_points(tpos, tface, q)
+    d = np.linalg.norm(pts - q, axis=1)
+    ref = brute_closest(tpos, tface, q)
+    assert (d <= ref + 1e-12).all() and np.abs(d - ref).max() < 5e-3
+
+
+def test_query_on_surface_reproduced():
+    pos, face = primitives.torus(30, 15)
+    rng = np.random.default_rng(1)
+    f = rng.integers(len(face), size=200)
+    w = rng.dirichlet(np.ones(3), size=200)
+    q = np.einsum("qc,qcd->qd", w, pos[face[f]])
+    fi, bary = closest_point_map(pos, face, q)
+    np.testing.assert_allclose(np.einsum("qc,qcd->qd", bary, pos[face[fi]]), q, atol=1e-10)
+    # values linear in position are interpolated exactly
+    np.testing.assert_allclose(interpolate_values(pos, face, fi, bary), q, atol=1e-10)
+
+
+def test_labels_carried_on_relabelled_mesh():
+    pos, face = primitives.icosphere(2)
+    rng = np.random.default_rng(2)
+    perm = rng.permutation(len(pos))  # new vertex i is old vertex perm[i]
+    inv = np.argsort(perm)
+    pos2, face2 = pos[perm], inv[face]
+    labels = rng.permutation(len(pos)) + 100
+    fi, bary = closest_point_map(pos2, face2, pos)
+    # carried back at the vertices themselves: labels of the permuted mesh, read at
+    # the original vertices, are the permuted labels
+    np.testing.assert_array_equal(carry_labels(labels[perm], face2, fi, bary), labels)
+    np.testing.assert_array_equal(carry_labels(np.full(len(pos), -1), face2, fi, bary), -1)
+
+
+def test_resolution_and_edge_spread_sphere():
+    pos, face = primitives.icosphere(4)
+    for target in (800, 2500):
+        h = resolution_edge_length(pos, face, target)
+        new_pos, new_face = isotropic_remesh(pos, face, h, iterations=8)
+        assert abs(len(new_pos) / target - 1) < 0.1
+        length = edge_lengths(new_pos, new_face)
+        assert length.std() / length.mean() < 0.2
+        assert abs(length.mean() / h - 1) < 0.1
+        # closed genus-0 output lying on the input surface
+        assert len(new_pos) - len(length) + len(new_face) == 2
+        assert np.abs(np.linalg.norm(new_pos, axis=1) - 1).max() < 0.01
+    # scale invariance of the relative resolution
+    assert np.isclose(resolution_edge_length(3 * pos, face, 800),
+                      3 * resolution_edge_length(pos, face, 800))
+
+
+def test_remesh_faust_registration():
+    faust = pytest.importorskip("torch_acs.datasets.faust")
+    try:
+        data = faust.load_faust_mesh(0)
+    except Exception as err:  # pragma: no cover - data not present
+        pytest.skip(f"FAUST not available: {err}")
+    from torch_acs.transforms.remesh import RemeshTransform, to_original_vertices
+
+    pos0 = data.pos.double().numpy()
+    t = RemeshTransform(num_vertices=3000)
+    assert "num_vertices=3000" in repr(t) and "vertex_jitter" in repr(t)
+    out = t(data.clone())
+    n = out.num_nodes
+    assert abs(n / 3000 - 1) < 0.1
+    length = edge_lengths(out.pos.double().numpy(), out.face.numpy().T)
+    assert length.std() / length.mean() < 0.2  # the registration's own spread is ~0.6
+    # carried labels point at a nearby template vertex (within about one edge)
+    dist = np.linalg.norm(pos0[out.y.numpy()] - out.pos.double().numpy(), axis=1)
+    assert np.median(dist) < 0.5 * length.mean() and dist.max() < 3 * length.mean()
+    # the map back reproduces the original vertices (up to the remesh's deviation)
+    back = to_original_vertices(out.pos.double(), out.orig_index, out.orig_bary).numpy()
+    err = np.linalg.norm(back - pos0, axis=1)
+    assert np.median(err) < 0.1 * length.mean() and out.orig_index.shape == (3, 6890)
+    # a jittered variant is another triangulation of the same surface
+    aug = RemeshTransform(num_vertices=3000, length_jitter=0.15, vertex_jitter=0.1, seed=0)
+    var = aug(data.clone())
+    assert var.num_nodes != n or not torch.equal(var.pos, out.pos)
+    d, _, _ = closest_points(out.pos.double().numpy(), out.face.numpy().T, var.pos.double().numpy())
+    assert np.median(np.linalg.norm(d - var.pos.double().numpy(), axis=1)) < 0.05 * length.mean()
+
+
+def test_remesh_transform_batches():
+    from torch_geometric.data import Batch, Data
+
+    from torch_acs.transforms.remesh import RemeshTransform, to_original_vertices
+
+    meshes = []
+    for radius, sub in ((1.0, 3), (2.0, 4)):
+        pos, face = primitives.icosphere(sub)
+        d = Data(pos=torch.from_numpy(radius * pos).float(),
+                 face=torch.from_numpy(face.T.copy()).long(),
+                 y=torch.arange(len(pos)))
+        meshes.append(RemeshTransform(num_vertices=300)(d))
+    # same relative density whatever the size and input resolution (a few hundred
+    # vertices: counts vary by up to ~10 %)
+    assert abs(meshes[0].num_nodes / meshes[1].num_nodes - 1) < 0.15
+    batch = Batch.from_data_list(meshes)
+    back = to_original_vertices(batch.pos.double(), batch.orig_index, batch.orig_bary)
+    single = torch.cat([to_original_vertices(m.pos.double(), m.orig_index, m.orig_bary)
+                        for m in meshes])
+    torch.testing.assert_close(back, single)
+    assert back.size(0) == sum(m.orig_num_nodes for m in meshes)

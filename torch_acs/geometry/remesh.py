@@ -1,0 +1,311 @@
+r"""Isotropic remeshing and closest-point maps between triangle meshes (numpy/scipy).
+
+Shapes: ``pos`` is ``[N, 3]`` float, ``face`` is ``[F, 3]`` int, as in
+:mod:`torch_acs.geometry.mesh`.
+
+Why remesh at all: the normalised operator a Chebyshev filter is built from
+depends on valence, triangle shapes and resolution, and ``K`` Chebyshev terms
+reach ``K`` edge hops, whose geodesic radius scales with the edge length. A
+network trained on one fixed triangulation (the FAUST registrations) learns
+that triangulation. Remeshing every input to an isotropic mesh with the same
+edge length relative to :math:`\sqrt{\text{area}}` removes most of that
+dependence: train and test meshes then share valence statistics, triangle
+shapes and density, whatever their original connectivity.
+
+Remesher: :func:`isotropic_remesh` calls ``gpytoolbox.remesh_botsch`` (Botsch
+and Kobbelt's split / collapse / flip / tangential-smoothing loop with
+projection onto the input surface). Measured on one core (idle machine)
+against pymeshlab's ``meshing_isotropic_explicit_remeshing`` (same absolute
+target length, 5 and 10 iterations), on the FAUST registration ``tr_reg_080``
+(6890 vertices, dense hands and face, edge length std/mean 0.62) and on the
+independently remeshed FAUST_r ``tr_reg_080`` (5000 vertices, 0.49):
+
+=====================  ==============  ====================  ===================
+library                s / mesh        edge std / mean out   vertex count
+=====================  ==============  ====================  ===================
+gpytoolbox 0.3.8       0.35-0.9        0.12                  predictable: 0.96-1.02
+                                                             x target (1k-5k)
+pymeshlab 2025.7       0.9-2.2         0.36-0.52             1.3-1.7 x the
+                                                             gpytoolbox count
+=====================  ==============  ====================  ===================
+
+Both returned closed, manifold, genus-0 meshes on both inputs. gpytoolbox is
+2-3x faster, its edges are far more uniform (pymeshlab kept much of the
+registrations' density contrast, which is exactly what must go) and the vertex
+count follows the target, so it is the one used. :class:`RemeshTransform
+<torch_acs.transforms.remesh.RemeshTransform>` (remesh plus the two
+closest-point maps) takes about 2.4 s per FAUST mesh at 4000 vertices.
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .mesh import face_areas
+
+__all__ = ["isotropic_remesh", "resolution_edge_length", "closest_point_map",
+           "closest_points", "point_triangle_barycentric", "carry_labels",
+           "interpolate_values", "edge_lengths"]
+
+#: Area of an equilateral triangulation per vertex is ``sqrt(3)/2 h^2``
+#: (``F ~ 2 N`` triangles of area ``sqrt(3)/4 h^2``) on a closed mesh.
+_AREA_PER_VERTEX = np.sqrt(3.0) / 2.0
+#: Calibration of :func:`resolution_edge_length` for ``remesh_botsch``: its
+#: triangles are not all equilateral, and with this factor the output vertex
+#: count over the target was 0.96-1.02 on an icosphere, a FAUST registration and
+#: a FAUST_r mesh for targets of 1000-5000.
+BOTSCH_LENGTH_FACTOR = 0.97
+
+
+def _gpytoolbox():
+    try:
+        import gpytoolbox
+    except ImportError as err:  # pragma: no cover - depends on the environment
+        raise ImportError("isotropic_remesh needs the PyPI package 'gpytoolbox' "
+                          "(pip install gpytoolbox)") from err
+    return gpytoolbox
+
+
+def _as_mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
+    pos = np.ascontiguousarray(np.asarray(pos, dtype=np.float64))
+    face = np.ascontiguousarray(np.asarray(face, dtype=np.int64))
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"pos must be [N, 3] (got {list(pos.shape)})")
+    if face.ndim != 2 or face.shape[1] != 3:
+        raise ValueError(f"face must be [F, 3] (got {list(face.shape)})")
+    if len(face) and (face.min() < 0 or face.max() >= len(pos)):
+        raise ValueError("face holds vertex indices out of range")
+    return pos, face
+
+
+def edge_lengths(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Lengths of the undirected edges of ``face [F, 3]``, ``[E]``."""
+    e = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return np.linalg.norm(pos[e[:, 0]] - pos[e[:, 1]], axis=1)
+
+
+def resolution_edge_length(pos: np.ndarray, face: np.ndarray, target_vertices: int) -> float:
+    r"""Edge length ``h`` for which an isotropic remesh of ``(pos [N, 3], face [F, 3])``
+    has about ``target_vertices`` vertices:
+    :math:`h = c \sqrt{2 A / (\sqrt{3}\, n)}`, ``A`` the surface area, ``n`` the
+    target and ``c`` = :data:`BOTSCH_LENGTH_FACTOR`. Proportional to
+    :math:`\sqrt{A}`, so the same ``target_vertices`` gives every mesh the same
+    density relative to its size.
+    """
+    if target_vertices < 4:
+        raise ValueError(f"target_vertices must be >= 4 (got {target_vertices})")
+    pos, face = _as_mesh(pos, face)
+    area = float(face_areas(pos, face).sum())
+    if not area > 0:
+        raise ValueError("the mesh has zero area")
+    return BOTSCH_LENGTH_FACTOR * float(np.sqrt(area / (_AREA_PER_VERTEX * target_vertices)))
+
+
+def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
+                     iterations: int = 10, seed: Optional[int] = None,
+                     jitter: float = 0.0) -> Tuple[np.ndarray, np.ndarray]:
+    """Isotropic remesh of ``(pos [N, 3], face [F, 3])`` to edge length ``target_edge``.
+
+    ``gpytoolbox.remesh_botsch`` with projection onto the input surface (see
+    the module docstring for why this library). Its result is deterministic
+    for a given input. With ``jitter > 0`` every output vertex is then moved by
+    a random displacement (Gaussian, std ``jitter * target_edge`` per
+    coordinate) and projected back onto the input surface with
+    :func:`closest_points` (same connectivity, other vertex placement and
+    triangle shapes, geometry unchanged), so that ``seed`` selects one of many
+    discretisations of the same surface (augmentation; keep ``jitter`` below
+    about 0.3 so that triangles do not fold). ``seed`` is only used when
+    ``jitter > 0``.
+
+    Returns ``(pos' [N', 3] float64, face' [F', 3] int64)``.
+    """
+    pos, face = _as_mesh(pos, face)
+    if not (np.isfinite(target_edge) and target_edge > 0):
+        raise ValueError(f"target_edge must be a positive number (got {target_edge})")
+    if int(iterations) != iterations or iterations < 1:
+        raise ValueError(f"iterations must be a positive integer (got {iterations})")
+    gp = _gpytoolbox()
+    new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=int(iterations),
+                                         h=float(target_edge), project=True)
+    new_pos = np.asarray(new_pos, dtype=np.float64)
+    new_face = np.asarray(new_face, dtype=np.int64)
+    if jitter > 0:
+        rng = np.random.default_rng(seed)
+        moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
+        new_pos, _, _ = closest_points(pos, face, moved)
+    return new_pos, new_face
+
+
+# --------------------------------------------------------------------------- closest points
+def point_triangle_barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray,
+                               c: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates ``[M, 3]`` of the point of triangle ``(a, b, c)`` closest
+    to ``p`` (all ``[M, 3]``), by the Voronoi-region case analysis of the triangle
+    (vertex, edge or interior region). Coordinates are ``>= 0`` and sum to 1.
+    Degenerate triangles fall back to the best of their edges' projections.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    bp, cp = p - b, p - c
+
+    def dot(u, v):
+        return np.einsum("ij,ij->i", u, v)
+
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    m = len(p)
+    out = np.empty((m, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Interior (default), then the regions in reverse order of precedence, so
+        # that the first matching region of the case analysis wins.
+        denom = va + vb + vc
+        v = vb / denom
+        w = vc / denom
+        out[:] = np.stack([1.0 - v - w, v, w], axis=1)
+        bad = ~np.isfinite(out).all(axis=1) | (denom <= 0)
+        cases = []
+        # edge BC
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        cases.append(((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+                      np.stack([np.zeros(m), 1.0 - t, t], axis=1)))
+        # vertex C
+        cases.append(((d6 >= 0) & (d5 <= d6), np.tile([0.0, 0.0, 1.0], (m, 1))))
+        # edge AC
+        t = d2 / (d2 - d6)
+        cases.append(((vb <= 0) & (d2 >= 0) & (d6 <= 0),
+                      np.stack([1.0 - t, np.zeros(m), t], axis=1)))
+        # edge AB
+        t = d1 / (d1 - d3)
+        cases.append(((vc <= 0) & (d1 >= 0) & (d3 <= 0),
+                      np.stack([1.0 - t, t, np.zeros(m)], axis=1)))
+        # vertex B
+        cases.append(((d3 >= 0) & (d4 <= d3), np.tile([0.0, 1.0, 0.0], (m, 1))))
+        # vertex A
+        cases.append(((d1 <= 0) & (d2 <= 0), np.tile([1.0, 0.0, 0.0], (m, 1))))
+        for mask, value in cases:
+            mask = mask & np.isfinite(value).all(axis=1)
+            out[mask] = value[mask]
+            bad &= ~mask
+    if bad.any():
+        out[bad] = _degenerate_barycentric(p[bad], a[bad], b[bad], c[bad])
+    np.clip(out, 0.0, 1.0, out=out)
+    out /= out.sum(axis=1, keepdims=True)
+    return out
+
+
+def _segment_t(p, a, b):
+    d = b - a
+    dd = np.einsum("ij,ij->i", d, d)
+    t = np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0, dd, 1.0)
+    return np.clip(np.where(dd > 0, t, 0.0), 0.0, 1.0)
+
+
+def _degenerate_barycentric(p, a, b, c):
+    best = np.full(len(p), np.inf)
+    out = np.zeros((len(p), 3))
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        corners = (a, b, c)
+        t = _segment_t(p, corners[i], corners[j])
+        q = corners[i] + t[:, None] * (corners[j] - corners[i])
+        dist = np.linalg.norm(p - q, axis=1)
+        better = dist < best
+        best[better] = dist[better]
+        row = np.zeros((better.sum(), 3))
+        row[:, i] = 1.0 - t[better]
+        row[:, j] = t[better]
+        out[better] = row
+    return out
+
+
+def closest_points(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.ndarray,
+                   k: int = 8):
+    """Exact closest points of a triangle mesh ``(src_pos [N, 3], src_face [F, 3])`` to
+    ``query_points [Q, 3]``.
+
+    Candidates are the ``k`` faces with the nearest centroids (scipy
+    ``cKDTree``); each is projected exactly
+    (:func:`point_triangle_barycentric`). A face outside the candidates can only
+    be closer if its centroid lies within ``best + R`` of the query (``R`` the
+    largest centroid-to-corner distance of the mesh), so queries for which the
+    ``k``-th candidate centroid is nearer than that are redone with twice as
+    many candidates until the bound holds: the answer is exact, not heuristic.
+
+    Returns ``(points [Q, 3], face_index [Q] int64, barycentric [Q, 3])``.
+    """
+    src_pos, src_face = _as_mesh(src_pos, src_face)
+    query = np.ascontiguousarray(np.asarray(query_points, dtype=np.float64))
+    if query.ndim != 2 or query.shape[1] != 3:
+        raise ValueError(f"query_points must be [Q, 3] (got {list(query.shape)})")
+    if len(src_face) == 0:
+        raise ValueError("the source mesh has no faces")
+    tri = src_pos[src_face]  # [F, 3, 3]
+    centroid = tri.mean(axis=1)
+    radius = float(np.linalg.norm(tri - centroid[:, None], axis=2).max())
+    tree = cKDTree(centroid)
+    num_faces = len(src_face)
+    q_count = len(query)
+    face_index = np.zeros(q_count, dtype=np.int64)
+    bary = np.zeros((q_count, 3))
+    todo = np.arange(q_count)
+    k = max(1, min(int(k), num_faces))
+    while len(todo):
+        dist_c, cand = tree.query(query[todo], k=k)
+        dist_c = dist_c.reshape(len(todo), k)
+        cand = cand.reshape(len(todo), k)
+        p = np.repeat(query[todo], k, axis=0)
+        flat = cand.ravel()
+        w = point_triangle_barycentric(p, tri[flat, 0], tri[flat, 1], tri[flat, 2])
+        proj = np.einsum("mc,mcd->md", w, tri[flat])
+        d = np.linalg.norm(proj - p, axis=1).reshape(len(todo), k)
+        best = d.argmin(axis=1)
+        rows = np.arange(len(todo))
+        face_index[todo] = cand[rows, best]
+        bary[todo] = w.reshape(len(todo), k, 3)[rows, best]
+        if k >= num_faces:
+            break
+        unsure = dist_c[:, -1] < d[rows, best] + radius
+        todo = todo[unsure]
+        k = min(2 * k, num_faces)
+    points = np.einsum("qc,qcd->qd", bary, tri[face_index])
+    return points, face_index, bary
+
+
+def closest_point_map(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.ndarray):
+    """For each of ``query_points [Q, 3]``, the face of ``(src_pos [N, 3], src_face [F, 3])``
+    holding its closest surface point and that point's barycentric coordinates:
+    ``(face_index [Q] int64, barycentric [Q, 3] float64)``, with
+    ``sum_c barycentric[q, c] * src_pos[src_face[face_index[q], c]]`` the closest point.
+    See :func:`closest_points`.
+    """
+    _, face_index, bary = closest_points(src_pos, src_face, query_points)
+    return face_index, bary
+
+
+def carry_labels(labels: np.ndarray, src_face: np.ndarray, face_index: np.ndarray,
+                 bary: np.ndarray) -> np.ndarray:
+    """Per-vertex ``labels [N]`` of a source mesh carried to query points: the label of
+    the corner of ``src_face[face_index]`` with the largest barycentric coordinate.
+    Returns ``[Q]`` with the dtype of ``labels`` (``-1`` stays ``-1``).
+    """
+    corner = np.asarray(src_face)[np.asarray(face_index)]  # [Q, 3]
+    pick = corner[np.arange(len(corner)), np.argmax(bary, axis=1)]
+    return np.asarray(labels)[pick]
+
+
+def interpolate_values(values: np.ndarray, src_face: np.ndarray, face_index: np.ndarray,
+                       bary: np.ndarray) -> np.ndarray:
+    """Per-vertex ``values [N, ...]`` of a source mesh interpolated linearly
+    (barycentric) at query points: ``[Q, ...]``."""
+    values = np.asarray(values)
+    corner = np.asarray(src_face)[np.asarray(face_index)]  # [Q, 3]
+    w = np.asarray(bary, dtype=np.float64)
+    out = w[:, 0].reshape((-1,) + (1,) * (values.ndim - 1)) * values[corner[:, 0]]
+    for c in (1, 2):
+        out = out + w[:, c].reshape((-1,) + (1,) * (values.ndim - 1)) * values[corner[:, c]]
+    return out

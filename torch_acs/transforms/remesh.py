@@ -1,0 +1,157 @@
+r"""Isotropic remeshing as a PyG transform (see :mod:`torch_acs.geometry.remesh`)."""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import numpy as np
+import torch
+from torch_geometric.data import Data
+from torch_geometric.transforms import BaseTransform
+
+from ..geometry.remesh import (carry_labels, closest_point_map, isotropic_remesh,
+                               resolution_edge_length)
+
+__all__ = ["RemeshTransform", "to_original_vertices"]
+
+
+class RemeshTransform(BaseTransform):
+    r"""Replaces :obj:`data.pos` :math:`[N, 3]` / :obj:`data.face` :math:`[3, F]` by an
+    isotropic remesh with about :obj:`num_vertices` vertices.
+
+    The target edge length is
+    :func:`~torch_acs.geometry.remesh.resolution_edge_length`, proportional
+    to :math:`\sqrt{\text{area}}`: every input, whatever its own resolution,
+    scale and connectivity, comes out with the same relative density, the same
+    valence statistics and near-equilateral triangles, so an operator-based
+    network cannot tell the source triangulations apart.
+
+    Writes:
+
+    * :obj:`data.pos` :math:`[N', 3]`, :obj:`data.face` :math:`[3, F']` (the
+      remesh; dtypes of the input kept);
+    * :obj:`data.y` :math:`[N']` (only if the input had a per-vertex
+      :obj:`y`): the label of each new vertex's closest point on the input
+      surface, taken from the corner with the largest barycentric coordinate
+      (``-1``, unlabelled, is carried like any label);
+    * :obj:`data.orig_index` :math:`[3, N]` (long) and :obj:`data.orig_bary`
+      :math:`[N, 3]` (float32): for every ORIGINAL vertex, the three corners
+      (indices into the new vertices) of the remeshed face that holds its
+      closest point, and that point's barycentric coordinates. A per-vertex
+      quantity ``v`` :math:`[N', C]` predicted on the remesh is brought back
+      with :func:`to_original_vertices` (``sum_c orig_bary[:, c, None] *
+      v[orig_index[c]]``).
+
+    Fields that described the old vertices (:obj:`x`, :obj:`edge_index`,
+    :obj:`edge_attr`, :obj:`normal`, :obj:`albo_index`, :obj:`albo_weight`) are
+    dropped: apply this transform first, e.g. ``Compose([RemeshTransform(...),
+    SpectralFeatures(...), *shared_pre_transform().transforms[:-1]])``: the
+    last transform of :func:`~torch_acs.transforms.shared_pre_transform`,
+    ``Constant(1)``, is left out because it would overwrite :obj:`x` (keep it
+    for the constant input).
+
+    Both fields batch correctly with PyG: ``orig_index`` contains ``index``, so
+    :class:`~torch_geometric.data.Batch` concatenates it along its last
+    dimension and offsets it by the number of (new) nodes, like
+    :obj:`data.face`; ``orig_bary`` is concatenated along dimension 0. The
+    original vertices of one batch element are the rows of ``orig_bary`` in
+    order, one block per element (the block sizes are the original vertex
+    counts, stored as :obj:`data.orig_num_nodes`, a plain int).
+
+    Augmentation: with :obj:`length_jitter` :math:`= \epsilon > 0` each call
+    draws the target edge length uniformly from
+    :math:`h\,[1-\epsilon, 1+\epsilon]` (a different connectivity and vertex
+    count); with :obj:`vertex_jitter` :math:`= \sigma > 0` every new vertex is
+    displaced (Gaussian, std :math:`\sigma h` per coordinate) and projected back
+    onto the input surface (same connectivity, other triangle shapes). Random
+    numbers come from a generator seeded by :obj:`seed` at construction, so a
+    seeded transform gives a reproducible sequence of different remeshes; with
+    both jitters at 0 (default) the transform is deterministic and
+    :obj:`seed` is unused.
+
+    Args:
+        num_vertices (int, optional): Target vertex count (the result is within
+            a few percent of it). (default: :obj:`4000`)
+        iterations (int, optional): Remeshing iterations. (default: :obj:`10`)
+        length_jitter (float, optional): Relative half-range of the random
+            target length, in ``[0, 0.5)``. (default: :obj:`0.0`)
+        vertex_jitter (float, optional): Vertex displacement std over the
+            target length, in ``[0, 0.3]``. (default: :obj:`0.0`)
+        seed (int, optional): Seed of the augmentation generator.
+            (default: :obj:`None`, fresh entropy)
+        keep_map (bool, optional): Write ``orig_index`` / ``orig_bary``.
+            (default: :obj:`True`)
+    """
+
+    def __init__(self, num_vertices: int = 4000, iterations: int = 10,
+                 length_jitter: float = 0.0, vertex_jitter: float = 0.0,
+                 seed: Optional[int] = None, keep_map: bool = True):
+        if int(num_vertices) != num_vertices or num_vertices < 4:
+            raise ValueError(f"num_vertices must be an integer >= 4 (got {num_vertices})")
+        if int(iterations) != iterations or iterations < 1:
+            raise ValueError(f"iterations must be a positive integer (got {iterations})")
+        if not 0.0 <= length_jitter < 0.5:
+            raise ValueError(f"length_jitter must be in [0, 0.5) (got {length_jitter})")
+        if not 0.0 <= vertex_jitter <= 0.3:
+            raise ValueError(f"vertex_jitter must be in [0, 0.3] (got {vertex_jitter})")
+        self.num_vertices = int(num_vertices)
+        self.iterations = int(iterations)
+        self.length_jitter = float(length_jitter)
+        self.vertex_jitter = float(vertex_jitter)
+        self.seed = seed
+        self.keep_map = bool(keep_map)
+        self._rng = np.random.default_rng(seed)
+
+    def remesh(self, pos: np.ndarray, face: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Remesh ``(pos [N, 3], face [F, 3])`` (numpy) as :meth:`forward` does."""
+        h = resolution_edge_length(pos, face, self.num_vertices)
+        if self.length_jitter > 0:
+            h *= self._rng.uniform(1.0 - self.length_jitter, 1.0 + self.length_jitter)
+        sub_seed = int(self._rng.integers(2 ** 63)) if self.vertex_jitter > 0 else None
+        return isotropic_remesh(pos, face, h, iterations=self.iterations, seed=sub_seed,
+                                jitter=self.vertex_jitter)
+
+    def forward(self, data: Data) -> Data:
+        pos_t, face_t = getattr(data, "pos", None), getattr(data, "face", None)
+        if pos_t is None or face_t is None:
+            raise ValueError("RemeshTransform needs data.pos [N, 3] and data.face [3, F]")
+        if face_t.dim() != 2 or face_t.size(0) != 3:
+            raise ValueError(f"data.face must be [3, F] (got {list(face_t.shape)})")
+        pos = pos_t.detach().cpu().numpy().astype(np.float64)
+        face = face_t.detach().cpu().numpy().T.astype(np.int64)
+        num_nodes = len(pos)
+        new_pos, new_face = self.remesh(pos, face)
+
+        y = getattr(data, "y", None)
+        if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
+            fi, bary = closest_point_map(pos, face, new_pos)
+            data.y = torch.from_numpy(carry_labels(y.cpu().numpy(), face, fi, bary)).to(y.dtype)
+        if self.keep_map:
+            fi, bary = closest_point_map(new_pos, new_face, pos)
+            data.orig_index = torch.from_numpy(np.ascontiguousarray(new_face[fi].T)).long()
+            data.orig_bary = torch.from_numpy(bary).to(torch.float32)
+            data.orig_num_nodes = num_nodes
+        data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
+        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_t.dtype)
+        for key in ("edge_index", "edge_attr", "x", "normal", "albo_index", "albo_weight"):
+            if key in data:  # stale: they described the old vertices
+                del data[key]
+        return data
+
+    def __repr__(self) -> str:
+        return (f"{self.__class__.__name__}(num_vertices={self.num_vertices}, "
+                f"iterations={self.iterations}, length_jitter={self.length_jitter}, "
+                f"vertex_jitter={self.vertex_jitter}, seed={self.seed}, "
+                f"keep_map={self.keep_map})")
+
+
+def to_original_vertices(values: torch.Tensor, orig_index: torch.Tensor,
+                         orig_bary: torch.Tensor) -> torch.Tensor:
+    """Per-vertex ``values [N', ...]`` on a remesh, interpolated (barycentric) at the
+    original vertices: ``[N, ...]``, from ``orig_index [3, N]`` and
+    ``orig_bary [N, 3]`` written by :class:`RemeshTransform` (works on a batch)."""
+    w = orig_bary.to(values.dtype)
+    shape = (-1,) + (1,) * (values.dim() - 1)
+    out = w[:, 0].reshape(shape) * values[orig_index[0]]
+    for c in (1, 2):
+        out = out + w[:, c].reshape(shape) * values[orig_index[c]]
+    return out
