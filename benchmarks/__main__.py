@@ -17,6 +17,7 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
     "evaluate": ("benchmarks.evaluate", "score a run's checkpoint on whole or cut test shapes"),
     "refine": ("benchmarks.refine", "refine saved predictions (PMF, ZoomOut) and re-score"),
     "export": ("benchmarks.export", "export a finished run as torch_acs.pretrained weights"),
+    "stability": ("benchmarks.stability", "how much first-layer features depend on the triangulation"),
     "ddp": ("benchmarks.ddp", "train with DistributedDataParallel (torchrun)"),
     "pictures": ("benchmarks.pictures", "kernel, transfer and error pictures"),
     "table": ("benchmarks.results.table", "markdown table of result files"),
