@@ -64,6 +64,9 @@ def main(argv=None) -> int:
     p.add_argument("--partial", type=float, default=0.0,
                    help="fraction of each test shape to cut away (0: whole shapes)")
     p.add_argument("--seed", type=int, default=0, help="seed of the cutting planes")
+    p.add_argument("--test-dataset", default=None,
+                   help="score on the test split of this registered dataset instead (its "
+                        "reference must be the run's)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None)
     args = p.parse_args(argv)
@@ -76,6 +79,8 @@ def main(argv=None) -> int:
     ckpt = load_checkpoint(run / "checkpoint.pt")
     cfg = RunConfig.from_dict(ckpt["config"])
     cfg.progress, cfg.reprocess = False, False
+    if args.test_dataset:
+        cfg.test_dataset = None if args.test_dataset == cfg.dataset else args.test_dataset
     data = load_data(cfg)
     model = build_run_model(cfg, data.num_classes)
     model.load_state_dict(ckpt["model"])
@@ -98,10 +103,12 @@ def main(argv=None) -> int:
     target = torch.cat([targets(d).cpu() for d in tests])
     labelled = target >= 0
     curve = princeton_summary(pred[labelled], target[labelled], geodesic, cfg.normalise)
-    tag = f"eval_epoch{ckpt['epoch']}" + (f"_partial{args.partial:g}" if args.partial else "")
+    tag = (f"eval_epoch{ckpt['epoch']}" + (f"_{args.test_dataset}" if args.test_dataset else "")
+           + (f"_partial{args.partial:g}" if args.partial else ""))
     res = {
         "run": str(run), "checkpoint_epoch": ckpt["epoch"], "epochs_planned": cfg.epochs,
-        "model": cfg.model, "partial_fraction": args.partial, "cut_seed": args.seed,
+        "model": cfg.model, "test_dataset": cfg.test_dataset or cfg.dataset,
+        "partial_fraction": args.partial, "cut_seed": args.seed,
         "num_test_shapes": len(tests), "num_scored_vertices": int(target.numel()),
         "acc_0": curve["acc_0"], "acc_0.01": curve["acc_0.01"], "princeton": curve,
         "per_shape_acc_0": [float((p_[t >= 0] == t[t >= 0]).double().mean())

@@ -84,7 +84,7 @@ def discrepancy(reg: torch.Tensor, rem: torch.Tensor, labels: torch.Tensor) -> n
     a, b = rem[keep], reg[labels[keep]]
     spread = reg.std(dim=0)
     rel = ((a - b).abs() / spread.clamp_min(1e-300)).mean(dim=0)  # [K, H, C]
-    constant = spread <= 1e-9 * reg.abs().amax(dim=0).clamp_min(1e-300)
+    constant = spread <= 1e-6 * reg.abs().amax(dim=0).clamp_min(1e-300)  # float32 maps
     rel = torch.where(constant, torch.nan, rel)  # a constant channel (T_0 of the constant input)
     with warnings.catch_warnings():  # an order made of constant channels only
         warnings.simplefilter("ignore", RuntimeWarning)
