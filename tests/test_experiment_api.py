@@ -119,3 +119,19 @@ def test_remeshed_run_scores_the_original_vertices(tmp_path):
     pred = np.load(tmp_path / "run" / "predictions.npz")
     assert pred["pred"].shape == pred["target"].shape == (1, 300)
     assert res["princeton"]["curve"][-1] >= res["acc_0"]
+
+
+def test_input_values_and_their_channels():
+    from torch_acs.datasets.synthetic import SyntheticCorrespondence
+    from torch_acs.experiment.data import input_channels, spectral_features
+
+    assert [input_channels(k) for k in ("const", "xyz", "nxyz", "hks+nxyz", "shot+nxyz")] == \
+        [1, 3, 3, 19, 355]
+    for bad in ("hks+hks", "const+hks", "rgb"):
+        with pytest.raises(ValueError, match="input must be"):
+            input_channels(bad)
+    ds = SyntheticCorrespondence(split="test", num_train=1, num_test=1, num_vertices=200)
+    x = spectral_features("nxyz+shot")(ds[0]).x
+    assert x.shape == (200, 355) and torch.isfinite(x).all()
+    norms = x[:, 3:].norm(dim=1)  # SHOT rows are unit vectors (or zero where too few neighbours)
+    assert bool(((norms - 1).abs() < 1e-5).logical_or(norms == 0).all())

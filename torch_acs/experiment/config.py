@@ -33,9 +33,10 @@ __all__ = ["RunConfig", "resume_policy", "available_cores", "INPUTS", "SPECTRAL_
 #: centred at their mean (metres); or a ``+``-joined list of ``nxyz``
 #: (coordinates centred at the area centroid, over sqrt(area)), ``hks`` and
 #: ``wks`` (heat / wave kernel signatures,
-#: :class:`torch_acs.transforms.SpectralFeatures`), e.g. ``hks+nxyz``.
+#: :class:`torch_acs.transforms.SpectralFeatures`) and ``shot`` (352 SHOT values,
+#: :class:`torch_acs.transforms.SHOTTransform`), e.g. ``hks+nxyz`` or ``shot``.
 INPUTS = ("const", "xyz")
-SPECTRAL_INPUTS = ("nxyz", "hks", "wks")
+SPECTRAL_INPUTS = ("nxyz", "hks", "wks", "shot")
 
 
 def input_tokens(value: str):
@@ -60,8 +61,8 @@ class RunConfig:
     # what is trained
     model: str = _f("acscnn", "registered model name (torch_acs.models.MODELS)")
     dataset: str = _f("faust", "registered dataset name (torch_acs.experiment.DATASETS)")
-    input: str = _f("const", "vertex input: const, xyz, or a '+'-joined list of nxyz, hks, wks "
-                              "(e.g. hks+nxyz)")
+    input: str = _f("const", "vertex input: const, xyz, or a '+'-joined list of nxyz, hks, wks, "
+                              "shot (e.g. hks+nxyz)")
     # schedule
     epochs: int = _f(100, "number of epochs", resume="grow")
     lr: Optional[float] = _f(None, "Adam learning rate (default: the model's, e.g. 0.01 for "

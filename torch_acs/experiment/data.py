@@ -121,14 +121,42 @@ def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0) -> 
     return steps[0] if len(steps) == 1 else Compose(steps)
 
 
+class _Features(BaseTransform):
+    """``data.x`` = the concatenation, in the order of the ``input`` value's
+    tokens, of SHOT (:class:`~torch_acs.transforms.SHOTTransform`) and the
+    spectral features (:class:`~torch_acs.transforms.SpectralFeatures`)."""
+
+    def __init__(self, tokens):
+        from torch_acs.transforms import SHOTTransform, SpectralFeatures
+
+        self.tokens = tuple(tokens)
+        self.parts = [SHOTTransform() if t == "shot" else
+                      SpectralFeatures(features=("xyz" if t == "nxyz" else t,))
+                      for t in self.tokens]
+        self.num_features = sum(352 if t == "shot" else part.num_features
+                                for t, part in zip(self.tokens, self.parts))
+
+    def forward(self, data: Data) -> Data:
+        xs = []
+        for part in self.parts:
+            xs.append(part(Data(pos=data.pos, face=data.face)).x)
+        data.x = torch.cat(xs, dim=1)
+        return data
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}({', '.join(map(repr, self.parts))})"
+
+
 def spectral_features(kind: str):
-    """The :class:`~torch_acs.transforms.SpectralFeatures` of an ``input`` value, or None."""
+    """The feature transform of an ``input`` value (SHOT and/or spectral), or None."""
     tokens = input_tokens(kind)
     if tokens[0] in INPUTS:
         return None
-    from torch_acs.transforms.features import SpectralFeatures
+    if "shot" not in tokens:
+        from torch_acs.transforms.features import SpectralFeatures
 
-    return SpectralFeatures(features=tuple("xyz" if t == "nxyz" else t for t in tokens))
+        return SpectralFeatures(features=tuple("xyz" if t == "nxyz" else t for t in tokens))
+    return _Features(tokens)
 
 
 def with_input(data: Data, kind: str) -> Data:
