@@ -1,0 +1,94 @@
+"""torch_acs.pretrained: the shipped FAUST model on meshes it was never trained on
+(a FAUST test shape remeshed to another resolution, shuffled, scaled and moved)."""
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Data
+
+from conftest import FAUST_REG
+from torch_acs.geometry.remesh import (carry_labels, closest_point_map, isotropic_remesh,
+                                       resolution_edge_length)
+from torch_acs.metrics import GeodesicDistances, princeton_curve
+from torch_acs.pretrained import faust_correspondence, load_weights
+
+pytestmark = pytest.mark.skipif(not (FAUST_REG / "tr_reg_000.ply").exists(),
+                                reason="FAUST not available")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return faust_correspondence()
+
+
+@pytest.fixture(scope="module")
+def unseen():
+    """FAUST tr_reg_085 (a test shape) remeshed to about 3000 vertices (training used
+    4000), vertices shuffled, scaled by 1.3 and moved; labels by closest point."""
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    reg = load_faust_mesh(85)
+    pos, face = reg.pos.double().numpy(), reg.face.numpy().T
+    new_pos, new_face = isotropic_remesh(pos, face, resolution_edge_length(pos, face, 3000))
+    fi, bary = closest_point_map(pos, face, new_pos)
+    labels = carry_labels(np.arange(len(pos)), face, fi, bary)
+    order = np.random.default_rng(0).permutation(len(new_pos))
+    inverse = np.argsort(order)
+    mesh = Data(pos=torch.tensor(1.3 * new_pos[order] + [0.2, -0.1, 0.5], dtype=torch.float32),
+                face=torch.tensor(inverse[new_face].T.copy()))
+    return mesh, torch.as_tensor(labels[order])
+
+
+def test_predicts_a_template_vertex_for_every_vertex(model, unseen):
+    mesh, _ = unseen
+    pred = model.predict(mesh)
+    assert pred.dtype == torch.long and pred.shape == (mesh.num_nodes,)
+    assert int(pred.min()) >= 0 and int(pred.max()) < 6890
+    assert model.info["num_classes"] == 6890 and model.info["trained_on"]
+
+
+def test_accuracy_on_an_unseen_remeshed_shape(model, unseen):
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, truth = unseen
+    template = load_faust_mesh(0)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    res = princeton_curve(model.predict(mesh), truth, geodesic)
+    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    # Bounds below what the shipped weights measured here (README: mean error
+    # and acc@0.05 of this very test), far above chance (mean error ~0.5).
+    assert res["mean_error"] < MEAN_ERROR_BOUND, res["mean_error"]
+    assert curve[0.05] > ACC_005_BOUND, curve[0.05]
+
+
+def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
+    mesh, _ = unseen
+    path = tmp_path / "scan.off"
+    lines = ["OFF", f"{mesh.num_nodes} {mesh.face.size(1)} 0"]
+    lines += [" ".join(f"{c:.9g}" for c in p) for p in mesh.pos.tolist()]
+    lines += ["3 " + " ".join(map(str, f)) for f in mesh.face.T.tolist()]
+    path.write_text("\n".join(lines) + "\n")
+    from_file = model.predict(path)
+    from_data = model.predict(Data(pos=torch.tensor(np.loadtxt(path, skiprows=2,
+                                                               max_rows=mesh.num_nodes),
+                                                    dtype=torch.float32), face=mesh.face))
+    assert torch.equal(from_file, from_data)
+
+
+def test_weights_round_trip(model, tmp_path):
+    from torch_acs.pretrained import export_weights
+
+    path = tmp_path / "w.pt"
+    export_weights(path, model.net, model.config.to_dict(), model.info)
+    again = load_weights(path)
+    for (k, a), b in zip(model.net.state_dict().items(), again.net.state_dict().values()):
+        assert torch.equal(a, b), k
+    with pytest.raises(ValueError, match="not a torch_acs-pretrained"):
+        torch.save({"format": "other"}, tmp_path / "bad.pt")
+        load_weights(tmp_path / "bad.pt")
+
+
+# Measured with the shipped weights on this very mesh (2026-12-16, torch 2.13 CPU): mean
+# error 0.0228, acc@0.05 90.8 %, acc@0.1 98.1 %; the bounds leave room for round-off
+# differences between machines (remesher, eigen-solver, BLAS).
+MEAN_ERROR_BOUND = 0.035
+ACC_005_BOUND = 0.85
