@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 import torch
+from torch_geometric.data import Data
 
 from torch_acs.geometry import primitives
+from torch_acs.transforms import RemeshTransform
 from torch_acs.geometry.remesh import (carry_labels, closest_point_map, closest_points,
                                        edge_lengths, interpolate_values, isotropic_remesh,
                                        point_triangle_barycentric, resolution_edge_length)
@@ -162,3 +164,33 @@ def test_remesh_transform_batches():
                         for m in meshes])
     torch.testing.assert_close(back, single)
     assert back.size(0) == sum(m.orig_num_nodes for m in meshes)
+
+
+def test_a_crashing_or_hanging_remesher_becomes_a_clear_error(monkeypatch):
+    """gpytoolbox's remesher can abort the process from C++ or loop for minutes
+    (SCAPE mesh016): it runs in a child process, and either becomes a RemeshError."""
+    import os
+    import time as _time
+
+    from torch_acs.geometry import remesh as rm
+
+    pos, face = primitives.torus(16, 8)
+    h = rm.resolution_edge_length(pos, face, 100)
+    monkeypatch.setattr(rm, "_botsch_child", lambda *a: os.abort())
+    with pytest.raises(rm.RemeshError, match="crashed"):
+        rm.isotropic_remesh(pos, face, h)
+    monkeypatch.setattr(rm, "_botsch_child", lambda *a: _time.sleep(30))
+    monkeypatch.setattr(rm, "REMESH_TIMEOUT", (0.5, 0.0))
+    with pytest.raises(rm.RemeshError, match="did not finish"):
+        rm.isotropic_remesh(pos, face, h)
+    # the transform raises, or keeps the mesh with a warning when asked to
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T),
+                y=torch.arange(len(pos)))
+    with pytest.raises(rm.RemeshError):
+        RemeshTransform(100)(data.clone())
+    from torch_acs.geometry.validation import MeshWarning
+
+    with pytest.warns(MeshWarning, match="used as it is"):
+        kept = RemeshTransform(100, on_failure="keep")(data.clone())
+    assert torch.equal(kept.pos, data.pos) and torch.equal(kept.y, data.y)
+    assert bool((kept.orig_bary.max(dim=1).values > 0.999).all())

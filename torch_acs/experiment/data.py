@@ -111,7 +111,7 @@ def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0) -> 
         steps += [KeepOriginalLabels(),
                   RemeshTransform(num_vertices=cfg.remesh, length_jitter=jitter,
                                   seed=(1000 * cfg.seed + variant) if variant else None,
-                                  keep_map=split == "test")]
+                                  keep_map=split == "test", on_failure="keep")]
     steps.append(shared_pre_transform(alpha=cfg.alpha, num_angles=cfg.num_angles,
                                       curvature_smoothing=cfg.curvature_smoothing,
                                       directions=cfg.directions))

@@ -45,7 +45,7 @@ from scipy.spatial import cKDTree
 
 from .mesh import face_areas
 
-__all__ = ["isotropic_remesh", "resolution_edge_length", "closest_point_map",
+__all__ = ["RemeshError", "REMESH_TIMEOUT", "isotropic_remesh", "resolution_edge_length", "closest_point_map",
            "closest_points", "point_triangle_barycentric", "carry_labels",
            "interpolate_values", "edge_lengths"]
 
@@ -127,15 +127,67 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
         raise ValueError(f"target_edge must be a positive number (got {target_edge})")
     if int(iterations) != iterations or iterations < 1:
         raise ValueError(f"iterations must be a positive integer (got {iterations})")
-    gp = _gpytoolbox()
-    new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=int(iterations),
-                                         h=float(target_edge), project=True)
-    new_pos = np.asarray(new_pos, dtype=np.float64)
-    new_face = np.asarray(new_face, dtype=np.int64)
+    _gpytoolbox()  # a clear ImportError here, not in the child process
+    new_pos, new_face = _guarded_botsch(pos, face, float(target_edge), int(iterations))
     if jitter > 0:
         rng = np.random.default_rng(seed)
         moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
         new_pos, _, _ = closest_points(pos, face, moved)
+    return new_pos, new_face
+
+
+class RemeshError(RuntimeError):
+    """The remesher failed on a mesh (it crashed, hung or returned no triangles)."""
+
+
+#: Seconds a remesh may take before it counts as hung: ``base + per_face * F``
+#: (a FAUST mesh takes about 1 s; SCAPE's mesh016 made ``remesh_botsch`` loop
+#: for minutes, or abort with ``std::bad_alloc`` when its target was jittered).
+REMESH_TIMEOUT = (60.0, 1e-3)
+
+
+def _botsch_child(conn, pos, face, target_edge, iterations):
+    import gpytoolbox as gp
+
+    new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=iterations,
+                                         h=target_edge, project=True)
+    conn.send((np.asarray(new_pos, dtype=np.float64), np.asarray(new_face, dtype=np.int64)))
+    conn.close()
+
+
+def _guarded_botsch(pos, face, target_edge, iterations):
+    """``remesh_botsch`` in a forked child process, so that a crash (it can abort
+    the whole process from C++) or an endless loop becomes a :class:`RemeshError`."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_botsch_child, args=(child, pos, face, target_edge, iterations),
+                       daemon=True)
+    proc.start()
+    child.close()
+    timeout = REMESH_TIMEOUT[0] + REMESH_TIMEOUT[1] * len(face)
+    result = None
+    try:
+        if parent.poll(timeout):
+            result = parent.recv()
+    except EOFError:  # the child died before sending
+        result = None
+    finally:
+        proc.join(1.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+    if result is None:
+        why = (f"did not finish within {timeout:.0f} s" if proc.exitcode in (None, -9)
+               else f"crashed (exit code {proc.exitcode})")
+        raise RemeshError(f"isotropic remeshing (gpytoolbox.remesh_botsch) {why} on a mesh "
+                          f"with {len(pos)} vertices and {len(face)} faces (target edge "
+                          f"{target_edge:.4g}); self-intersecting or touching parts can cause "
+                          f"this: repair the mesh, or use it without remeshing")
+    new_pos, new_face = result
+    if len(new_face) == 0:
+        raise RemeshError("isotropic remeshing returned no triangles")
     return new_pos, new_face
 
 

@@ -3,12 +3,15 @@ from __future__ import annotations
 
 from typing import Optional, Tuple
 
+import warnings
+
 import numpy as np
 import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
-from ..geometry.remesh import (carry_labels, closest_point_map, isotropic_remesh,
+from ..geometry.validation import MeshWarning
+from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, isotropic_remesh,
                                resolution_edge_length)
 
 __all__ = ["RemeshTransform", "to_original_vertices"]
@@ -80,11 +83,20 @@ class RemeshTransform(BaseTransform):
             (default: :obj:`None`, fresh entropy)
         keep_map (bool, optional): Write ``orig_index`` / ``orig_bary``.
             (default: :obj:`True`)
+        on_failure (str, optional): When the remesher crashes or hangs on a mesh
+            (:class:`~torch_acs.geometry.remesh.RemeshError`, e.g. on some
+            self-touching poses): ``"raise"`` it, or ``"keep"`` the mesh as it is
+            with a :class:`~torch_acs.geometry.validation.MeshWarning` (the maps
+            are then the identity). (default: :obj:`"raise"`)
     """
 
     def __init__(self, num_vertices: int = 4000, iterations: int = 10,
                  length_jitter: float = 0.0, vertex_jitter: float = 0.0,
-                 seed: Optional[int] = None, keep_map: bool = True):
+                 seed: Optional[int] = None, keep_map: bool = True,
+                 on_failure: str = "raise"):
+        if on_failure not in ("raise", "keep"):
+            raise ValueError(f"on_failure must be 'raise' or 'keep' (got {on_failure!r})")
+        self.on_failure = on_failure
         if int(num_vertices) != num_vertices or num_vertices < 4:
             raise ValueError(f"num_vertices must be an integer >= 4 (got {num_vertices})")
         if int(iterations) != iterations or iterations < 1:
@@ -119,7 +131,14 @@ class RemeshTransform(BaseTransform):
         pos = pos_t.detach().cpu().numpy().astype(np.float64)
         face = face_t.detach().cpu().numpy().T.astype(np.int64)
         num_nodes = len(pos)
-        new_pos, new_face = self.remesh(pos, face)
+        try:
+            new_pos, new_face = self.remesh(pos, face)
+        except RemeshError as error:
+            if self.on_failure == "raise":
+                raise
+            warnings.warn(f"{error}; on_failure='keep': this mesh is used as it is",
+                          MeshWarning, stacklevel=2)
+            new_pos, new_face = pos, face
 
         y = getattr(data, "y", None)
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
@@ -141,7 +160,7 @@ class RemeshTransform(BaseTransform):
         return (f"{self.__class__.__name__}(num_vertices={self.num_vertices}, "
                 f"iterations={self.iterations}, length_jitter={self.length_jitter}, "
                 f"vertex_jitter={self.vertex_jitter}, seed={self.seed}, "
-                f"keep_map={self.keep_map})")
+                f"keep_map={self.keep_map}, on_failure={self.on_failure!r})")
 
 
 def to_original_vertices(values: torch.Tensor, orig_index: torch.Tensor,
