@@ -28,7 +28,7 @@ from torch_geometric.data import Data
 from torch_acs.experiment import (RunConfig, build_run_model, load_checkpoint, load_data,
                                   machine_info, predict, princeton_summary, with_input)
 from torch_acs.experiment.data import pre_transform_for
-from torch_acs.experiment.training import targets
+from torch_acs.experiment.training import exact_hit_rate, targets
 from torch_acs.utils.files import atomic_write, write_json
 
 
@@ -111,8 +111,7 @@ def main(argv=None) -> int:
         "partial_fraction": args.partial, "cut_seed": args.seed,
         "num_test_shapes": len(tests), "num_scored_vertices": int(target.numel()),
         "acc_0": curve["acc_0"], "acc_0.01": curve["acc_0.01"], "princeton": curve,
-        "per_shape_acc_0": [float((p_[t >= 0] == t[t >= 0]).double().mean())
-                            for p_, t in ((p_, targets(d).cpu()) for p_, d in zip(preds, tests))],
+        "per_shape_acc_0": [exact_hit_rate(p_, targets(d).cpu()) for p_, d in zip(preds, tests)],
         "eval_s": time.perf_counter() - t0, "machine": machine_info(device),
         "command": "python -m benchmarks evaluate " + " ".join(argv or []),
     }

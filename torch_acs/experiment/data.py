@@ -130,21 +130,25 @@ class _Features(BaseTransform):
         from torch_acs.transforms import SHOTTransform, SpectralFeatures
 
         self.tokens = tuple(tokens)
-        self.parts = [SHOTTransform() if t == "shot" else
-                      SpectralFeatures(features=("xyz" if t == "nxyz" else t,))
-                      for t in self.tokens]
-        self.num_features = sum(352 if t == "shot" else part.num_features
-                                for t, part in zip(self.tokens, self.parts))
+        self.shot = SHOTTransform()
+        spectral = tuple("xyz" if t == "nxyz" else t for t in self.tokens if t != "shot")
+        # one SpectralFeatures for all spectral tokens: one eigen-decomposition per mesh
+        self.spectral = SpectralFeatures(features=spectral) if spectral else None
+        self.widths = [352 if t == "shot" else SpectralFeatures(features=(
+            "xyz" if t == "nxyz" else t,)).num_features for t in self.tokens]
+        self.num_features = sum(self.widths)
 
     def forward(self, data: Data) -> Data:
-        xs = []
-        for part in self.parts:
-            xs.append(part(Data(pos=data.pos, face=data.face)).x)
-        data.x = torch.cat(xs, dim=1)
+        mesh = Data(pos=data.pos, face=data.face)
+        shot = self.shot(mesh.clone()).x
+        spectral = iter(self.spectral(mesh).x.split(
+            [w for t, w in zip(self.tokens, self.widths) if t != "shot"], dim=1)
+            if self.spectral is not None else ())
+        data.x = torch.cat([shot if t == "shot" else next(spectral) for t in self.tokens], dim=1)
         return data
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({', '.join(map(repr, self.parts))})"
+        return f"{self.__class__.__name__}(tokens={self.tokens}, {self.shot!r}, {self.spectral!r})"
 
 
 def spectral_features(kind: str):

@@ -39,7 +39,7 @@ from .data import ExperimentData, input_channels, load_data
 from .record import machine_info, princeton_summary, result_record
 
 __all__ = ["train", "build_run_model", "make_optimiser", "train_epoch", "predict", "targets",
-           "resolve_device", "flush_denormal_enabled", "Logger", "RunError"]
+           "exact_hit_rate", "resolve_device", "flush_denormal_enabled", "Logger", "RunError"]
 
 
 class RunError(RuntimeError):
@@ -126,7 +126,14 @@ def train_epoch(model, opt, train: List, epoch: int, seed: int, progress: bool):
 def targets(data) -> torch.Tensor:
     """The labels a shape is scored against: those of its original vertices
     (``orig_y``) when it was remeshed, else ``y``."""
-    return getattr(data, "orig_y", None) if getattr(data, "orig_y", None) is not None else data.y
+    orig = getattr(data, "orig_y", None)
+    return data.y if orig is None else orig
+
+
+def exact_hit_rate(pred: torch.Tensor, target: torch.Tensor) -> float:
+    """Fraction of the labelled vertices (``target >= 0``) whose prediction is exact."""
+    labelled = target >= 0
+    return float((pred[labelled] == target[labelled]).double().mean())
 
 
 @torch.no_grad()
@@ -323,9 +330,7 @@ class _Evaluator:
         self._geodesic = None
 
     def exact(self, pred: List[torch.Tensor]) -> float:
-        p, t = torch.cat(pred), torch.cat(self.targets)
-        labelled = t >= 0
-        return float((p[labelled] == t[labelled]).double().mean())
+        return exact_hit_rate(torch.cat(pred), torch.cat(self.targets))
 
     def geodesic(self):
         if self._geodesic is None:
@@ -350,8 +355,7 @@ class _Evaluator:
         sizes = [len(p_) for p_ in pred]
         same = len(set(sizes)) == 1
         stack = (lambda xs: torch.stack(xs)) if same else (lambda xs: torch.cat(xs))
-        per_shape = [float((p_[t >= 0] == t[t >= 0]).double().mean())
-                     for p_, t in zip(pred, self.targets)]
+        per_shape = [exact_hit_rate(p_, t) for p_, t in zip(pred, self.targets)]
         arrays = dict(pred=stack(pred).numpy().astype(dtype),
                       target=stack(self.targets).numpy().astype(dtype),
                       names=np.array(self.names), per_shape_acc_0=np.array(per_shape))

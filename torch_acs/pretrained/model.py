@@ -46,7 +46,8 @@ class CorrespondenceModel(torch.nn.Module):
 
     @property
     def num_classes(self) -> int:
-        return int(self.info.get("num_classes", 0)) or None
+        """Number of reference vertices the network predicts."""
+        return int(self.info["num_classes"])
 
     def prepare(self, mesh: MeshLike) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
