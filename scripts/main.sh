@@ -6,4 +6,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
-exec "${TORCH_ACS_VENV:-.venv}/bin/python" -m benchmarks.main "$@"
+exec "${TORCH_ACS_VENV:-.venv}/bin/python" -m benchmarks main "$@"

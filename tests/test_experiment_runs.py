@@ -322,3 +322,17 @@ def test_flush_denormal_probe():
         assert not flush_denormal_enabled()
     finally:
         torch.set_flush_denormal(False)
+
+
+def test_readme_main_job_script_runs_the_experiment(tmp_path):
+    """`bash scripts/main.sh` (the README's main job) reaches the experiment: a
+    script that only sets up the environment and exits 0 must fail here."""
+    venv = Path(sys.prefix)
+    if not (venv / ".torch_acs_setup_done").exists():
+        pytest.skip("not the set-up script's environment (scripts/setup_env.sh)")
+    proc = subprocess.run(["bash", "scripts/main.sh", "--quick", "--out", str(tmp_path / "m"),
+                           "--no-progress", "--threads", "1"], cwd=REPO, capture_output=True,
+                          text=True, timeout=900,
+                          env={**__import__("os").environ, "TORCH_ACS_VENV": str(venv)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "| acscnn |" in proc.stdout and "| gcn |" in proc.stdout
