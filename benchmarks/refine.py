@@ -1,10 +1,16 @@
-"""Refine saved FAUST predictions (PMF or ZoomOut) and score them before and after.
+"""Refine saved predictions (PMF or ZoomOut) and score them before and after.
 
     python -m benchmarks refine runs/acscnn/predictions.npz --method pmf --out runs/acscnn/pmf.json
-    python -m benchmarks refine runs/acscnn/predictions.npz --method zoomout --out runs/acscnn/zoomout.json
+    python -m benchmarks refine runs/r3a/predictions.npz --dataset faust_r --method zoomout \\
+        --out runs/r3a/zoomout.json
 
-Reads ``pred [S, N]``, ``target [S, N]`` and ``names [S]`` (``tr_reg_XXX``)
-from the predictions file and refines every shape's map with
+Reads ``pred``, ``target`` (``[S, N]``, or flat with ``sizes [S]`` when the
+shapes differ in size; ``-1`` targets are unlabelled and not scored) and
+``names [S]`` from the predictions file, finds each named shape in the split
+``--split`` of the registered dataset ``--dataset`` (default: the run's, from
+the ``result.json`` beside the file, else ``faust``; the test dataset of a run
+that had one), as read from disk without pre-processing, and refines its map
+to the dataset's reference with
 
 * ``pmf``: :func:`torch_acs.refine.product_manifold_filter`, Gaussian kernels
   of geodesic distance (the shape's all-pairs heat-method geodesics are
@@ -15,16 +21,16 @@ from the predictions file and refines every shape's map with
   (heat kernels in ``--k-end`` eigenfunctions);
 * ``zoomout``: :func:`torch_acs.refine.zoomout` (``--k-start`` .. ``--k-end``),
 
-then writes the Princeton
-scores (``acc_0``, ``acc_0.01``, mean error, curve) before and after, the
-timings and the command to ``--out`` (JSON), and the refined predictions to
-``--out-npz`` (default: ``--out`` with the suffix ``.npz``).
+the spectral methods on unit-area bases (shape and reference may differ in
+scale, as FAUST_r and the FAUST template do). It writes the Princeton scores
+(``acc_0``, ``acc_0.01``, mean error, curve) before and after, the timings
+and the command to ``--out`` (JSON), and the refined predictions, in the
+input's layout, to ``--out-npz`` (default: ``--out`` with the suffix ``.npz``).
 """
 from __future__ import annotations
 
 import argparse
 import json
-import re
 import shlex
 import sys
 import time
@@ -34,21 +40,53 @@ import numpy as np
 
 from benchmarks.report import write_json
 from torch_acs.utils.files import atomic_write
-from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.geometry.mesh import vertex_masses
 from torch_acs.metrics.geodesic import heat_geodesic_matrix
 from torch_acs.refine import (gaussian_kernel, laplacian_basis, nearest_spacing,
                               product_manifold_filter, spectral_product_manifold_filter, zoomout)
 
-REFERENCE = 0
+
+def _split_predictions(data):
+    """Per-shape ``(pred, target)`` lists from a predictions file."""
+    pred, target = np.asarray(data['pred'], np.int64), np.asarray(data['target'], np.int64)
+    names = [str(n) for n in data['names']]
+    if pred.shape != target.shape:
+        raise SystemExit(f'pred and target differ in shape: {pred.shape}, {target.shape}')
+    if 'sizes' in data.files:
+        sizes = np.asarray(data['sizes'], np.int64)
+        if pred.ndim != 1 or sizes.sum() != len(pred) or len(sizes) != len(names):
+            raise SystemExit(f'flat predictions need sum(sizes) = len(pred) and one size per '
+                             f'name; got {len(pred)}, {sizes.sum()}, {len(sizes)}, {len(names)}')
+        cut = np.cumsum(sizes)[:-1]
+        return names, np.split(pred, cut), np.split(target, cut)
+    if pred.ndim != 2 or len(names) != len(pred):
+        raise SystemExit(f'expected pred [S, N] and names [S] (or flat with sizes); got '
+                         f'{pred.shape}, {len(names)} names')
+    return names, list(pred), list(target)
 
 
-def _mesh_index(name: str) -> int:
-    match = re.fullmatch(r'tr_reg_(\d{3})', str(name))
-    if match is None:
-        raise ValueError(f"cannot read a FAUST mesh index from the name '{name}'")
-    return int(match.group(1))
+def _dataset_of(source) -> str:
+    if source and source.get('config'):
+        cfg = source['config']
+        return cfg.get('test_dataset') or cfg.get('dataset') or 'faust'
+    return 'faust'
+
+
+def load_shapes(dataset: str, split: str, names, root=None, reference=None):
+    """The named shapes (``pos``, ``face``, as on disk) of one split of a
+    registered dataset, in the order of ``names``, and its reference mesh."""
+    from torch_acs.experiment import RunConfig, get_dataset
+
+    cfg = RunConfig(dataset=dataset, root=None if root is None else str(root),
+                    reference=None if reference is None else str(reference), progress=False)
+    shapes, ref, _ = get_dataset(dataset).loader(cfg, split, None, cfg.root)
+    by_name = {str(getattr(d, 'name', '')): d for d in shapes}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        raise SystemExit(f"{len(missing)} predicted shapes are not in the {split} split of "
+                         f"{dataset!r} (e.g. {missing[0]!r}); pass --dataset / --split")
+    return [by_name[n] for n in names], ref
 
 
 def _source_run(predictions: Path):
@@ -61,17 +99,17 @@ def _source_run(predictions: Path):
     return {key: res.get(key) for key in ('model', 'dataset', 'epochs', 'config', 'command')}
 
 
-def _scores(pred, target, geodesic):
-    r = princeton_curve(pred, target, geodesic)
-    return {'acc_0': r['acc_0'], 'acc_0.01': r['acc_0.01'], 'mean_error': r['mean_error'],
-            'thresholds': r['thresholds'].tolist(), 'curve': r['curve'].tolist()}
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('predictions', type=Path, help='npz with pred, target, names')
+    parser.add_argument('predictions', type=Path, help='npz with pred, target, names [, sizes]')
+    parser.add_argument('--dataset', default=None,
+                        help="registered dataset of the shapes (default: the run's test "
+                             "dataset from result.json beside the file, else faust)")
+    parser.add_argument('--split', default='test', help='split holding the shapes')
     parser.add_argument('--root', type=Path, default=None,
-                        help='MPI-FAUST folder or zip (default: default_faust_root())')
+                        help="dataset location (default: the dataset's own)")
+    parser.add_argument('--reference', type=Path, default=None,
+                        help='reference mesh of datasets that need one (as for train)')
     parser.add_argument('--method', choices=('pmf', 'spectral-pmf', 'zoomout'), default='pmf')
     parser.add_argument('--sigmas', type=float, nargs='+', default=[3.0, 2.0, 1.0],
                         help='pmf: kernel widths in units of the median vertex spacing')
@@ -84,24 +122,24 @@ def main(argv=None):
                         help='refined predictions (default: --out with suffix .npz)')
     args = parser.parse_args(argv)
     out_npz = args.out_npz or args.out.with_suffix('.npz')
-    root = default_faust_root() if args.root is None else args.root
 
     data = np.load(args.predictions)
-    pred, target = np.asarray(data['pred'], np.int64), np.asarray(data['target'], np.int64)
-    names = [str(n) for n in data['names']]
-    if pred.shape != target.shape or pred.ndim != 2 or len(names) != len(pred):
-        raise SystemExit(f'expected pred [S, N], target [S, N], names [S]; got '
-                         f'{pred.shape}, {target.shape}, {len(names)}')
-    indices = [_mesh_index(n) for n in names]
-
-    reference = load_faust_mesh(REFERENCE, root)
-    if pred.shape[1] != reference.num_nodes:
-        raise SystemExit(f'predictions have N={pred.shape[1]}, FAUST has {reference.num_nodes}')
+    names, preds, targets = _split_predictions(data)
+    source = _source_run(args.predictions)
+    dataset = args.dataset or _dataset_of(source)
+    meshes, reference = load_shapes(dataset, args.split, names, args.root, args.reference)
+    for name, mesh, p in zip(names, meshes, preds):
+        if len(p) != mesh.num_nodes:
+            raise SystemExit(f'{name}: {len(p)} predictions, the mesh has {mesh.num_nodes} '
+                             f'vertices')
+        if p.size and (p.min() < 0 or p.max() >= reference.num_nodes):
+            raise SystemExit(f'{name}: predictions outside the reference\'s '
+                             f'{reference.num_nodes} vertices')
     geodesic = GeodesicDistances(reference.pos, reference.face, cache_dir=args.geodesic_cache,
                                  progress=False)
     t0 = time.perf_counter()
     ref_basis = (None if args.method == 'pmf'
-                 else laplacian_basis(reference.pos, reference.face, args.k_end))
+                 else laplacian_basis(reference.pos, reference.face, args.k_end, unit_area=True))
     ref_basis_s = time.perf_counter() - t0
     sigmas = ([s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
               if args.method == 'pmf' else None)
@@ -117,51 +155,63 @@ def main(argv=None):
             mass = vertex_masses(pos, face, len(pos))
             return product_manifold_filter(p, distances, geodesic.matrix, mass, sigmas=sigmas,
                                            ref_kernels=ref_kernels)
-        basis = laplacian_basis(mesh.pos, mesh.face, args.k_end)
+        basis = laplacian_basis(mesh.pos, mesh.face, args.k_end, unit_area=True)
         if args.method == 'spectral-pmf':
             return spectral_product_manifold_filter(p, basis, ref_basis)
         return zoomout(p, basis, ref_basis, args.k_start, args.k_end, args.step)
 
-    refined = np.empty_like(pred)
-    per_shape = []
-    for s, (name, index) in enumerate(zip(names, indices)):
-        mesh = load_faust_mesh(index, root)
+    def scores(p, t):
+        keep = t >= 0
+        r = princeton_curve(p[keep], t[keep], geodesic)
+        return {'acc_0': r['acc_0'], 'acc_0.01': r['acc_0.01'], 'mean_error': r['mean_error'],
+                'thresholds': r['thresholds'].tolist(), 'curve': r['curve'].tolist()}
+
+    refined, per_shape = [], []
+    short = ('acc_0', 'acc_0.01', 'mean_error')
+    for name, mesh, p, t in zip(names, meshes, preds, targets):
         t0 = time.perf_counter()
-        refined[s] = refine(mesh, pred[s])
+        refined.append(np.asarray(refine(mesh, p), np.int64))
         t1 = time.perf_counter()
-        before = princeton_curve(pred[s], target[s], geodesic)
-        after = princeton_curve(refined[s], target[s], geodesic)
-        row = {'name': name, 'refine_s': t1 - t0,
-               'before': {key: before[key] for key in ('acc_0', 'acc_0.01', 'mean_error')},
-               'after': {key: after[key] for key in ('acc_0', 'acc_0.01', 'mean_error')}}
-        per_shape.append(row)
+        before, after = scores(p, t), scores(refined[-1], t)
+        per_shape.append({'name': name, 'refine_s': t1 - t0,
+                          'before': {key: before[key] for key in short},
+                          'after': {key: after[key] for key in short}})
         print(f"{name}: acc@0 {before['acc_0']:.4f} -> {after['acc_0']:.4f}, "
               f"acc@0.01 {before['acc_0.01']:.4f} -> {after['acc_0.01']:.4f}, "
               f"mean error {before['mean_error']:.4f} -> {after['mean_error']:.4f} "
               f"({t1 - t0:.1f} s {args.method})", flush=True)
 
     given = sys.argv[1:] if argv is None else list(argv)
+    flat_t = np.concatenate(targets)
     report = {
-        'command': ' '.join(shlex.quote(a) for a in ['python', '-m', 'benchmarks.refine'] + given),
+        'command': ' '.join(shlex.quote(a) for a in ['python', '-m', 'benchmarks', 'refine']
+                            + given),
         'predictions': str(args.predictions),
-        'source': _source_run(args.predictions),
+        'source': source,
+        'dataset': dataset,
+        'split': args.split,
         'method': args.method,
         'parameters': ({'sigmas_in_spacings': args.sigmas, 'sigmas': sigmas}
                        if args.method == 'pmf' else
-                       {'k': args.k_end} if args.method == 'spectral-pmf' else
-                       {'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step}),
+                       {'k': args.k_end, 'unit_area': True} if args.method == 'spectral-pmf' else
+                       {'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step,
+                        'unit_area': True}),
         'num_shapes': len(names),
         'reference_basis_s': ref_basis_s,
         'reference_kernels_s': ref_kernels_s,
         'mean_time_per_shape_s': float(np.mean([r['refine_s'] for r in per_shape])),
-        'before': _scores(pred, target, geodesic),
-        'after': _scores(refined, target, geodesic),
+        'before': scores(np.concatenate(preds), flat_t),
+        'after': scores(np.concatenate(refined), flat_t),
         'per_shape': per_shape,
         'refined_predictions': str(out_npz),
     }
-    atomic_write(out_npz, lambda f: np.savez_compressed(
-        f, pred=refined.astype(np.int32), target=target.astype(np.int32),
-        names=np.asarray(names), per_shape_acc_0=np.array([r['after']['acc_0'] for r in per_shape])))
+    stack = (np.concatenate if 'sizes' in data.files else np.stack)
+    arrays = dict(pred=stack(refined).astype(np.int32), target=stack(targets).astype(np.int32),
+                  names=np.asarray(names),
+                  per_shape_acc_0=np.array([r['after']['acc_0'] for r in per_shape]))
+    if 'sizes' in data.files:
+        arrays['sizes'] = np.asarray(data['sizes'])
+    atomic_write(out_npz, lambda f: np.savez_compressed(f, **arrays))
     write_json(args.out, report)
     b, a = report['before'], report['after']
     print(f"all {len(names)}: acc@0 {b['acc_0']:.4f} -> {a['acc_0']:.4f}, "

@@ -60,6 +60,24 @@ def test_accuracy_on_an_unseen_remeshed_shape(model, unseen):
     assert curve[0.05] > ACC_005_BOUND, curve[0.05]
 
 
+def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen):
+    """predict(refine='zoomout') with the FAUST template as the default reference."""
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, truth = unseen
+    template = load_faust_mesh(0)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    res = princeton_curve(model.predict(mesh, refine="zoomout"), truth, geodesic)
+    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
+    assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
+    with pytest.raises(ValueError, match="refine must be"):
+        model.predict(mesh, refine="pmf")
+    wrong = Data(pos=template.pos[:100], face=template.face[:, :10])
+    with pytest.raises(ValueError, match="6890 classes"):
+        model.predict(mesh, refine="zoomout", reference=wrong)
+
+
 def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
     mesh, _ = unseen
     path = tmp_path / "scan.off"
@@ -92,3 +110,7 @@ def test_weights_round_trip(model, tmp_path):
 # differences between machines (remesher, eigen-solver, BLAS).
 MEAN_ERROR_BOUND = 0.035
 ACC_005_BOUND = 0.85
+# predict(refine="zoomout") measured on the same mesh: mean error 0.0171, acc@0.05 96.4 %,
+# acc@0.1 99.8 % (below the raw bounds, so the refinement must help to pass).
+REFINED_MEAN_ERROR_BOUND = 0.021
+REFINED_ACC_005_BOUND = 0.93

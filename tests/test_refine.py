@@ -125,3 +125,35 @@ def test_argument_checks(pair):
         zoomout(perm + 1, pair['shape'], pair['ref'], 10, 20)
     with pytest.raises(ValueError, match='k must'):
         laplacian_basis(pair['pos'], pair['face'], len(perm))
+
+
+def _noisy(perm, face, fraction, seed):
+    n = len(perm)
+    neighbours = [[] for _ in range(n)]
+    for a, b in mesh_edges(face)[0]:
+        neighbours[a].append(b)
+        neighbours[b].append(a)
+    rng = np.random.default_rng(seed)
+    noisy = perm.copy()
+    wrong = rng.choice(n, size=int(fraction * n), replace=False)
+    noisy[wrong] = [rng.choice(neighbours[perm[i]]) for i in wrong]
+    return noisy
+
+
+def test_unit_area_bases_make_zoomout_scale_invariant(pair):
+    """A copy at 5 times the size: raw bases disagree by the scale (the map
+    degrades), unit-area bases give the same result as the unscaled copy."""
+    perm = pair['perm']
+    inverse = np.argsort(perm)
+    pos_s, face_s = 5.0 * pair['pos'][perm], inverse[pair['face']]
+    noisy = _noisy(perm, pair['face'], 0.2, 2)
+    raw = zoomout(noisy, laplacian_basis(pos_s, face_s, K), pair['ref'], 10, K, 5)
+    ref_unit = laplacian_basis(pair['pos'], pair['face'], K, unit_area=True)
+    unit = laplacian_basis(pos_s, face_s, K, unit_area=True)
+    scaled = zoomout(noisy, unit, ref_unit, 10, K, 5)
+    same_size = zoomout(noisy, laplacian_basis(pair['pos'][perm], face_s, K, unit_area=True),
+                        ref_unit, 10, K, 5)
+    assert np.mean(scaled == perm) > 0.98
+    np.testing.assert_array_equal(scaled, same_size)
+    assert np.mean(raw == perm) < np.mean(scaled == perm) - 0.1
+    assert unit.mass.sum() == pytest.approx(1.0, rel=1e-12)

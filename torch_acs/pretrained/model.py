@@ -19,6 +19,14 @@ WEIGHTS_FORMAT = "torch_acs-pretrained/1"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 MeshLike = Union[Data, str, os.PathLike]
+#: ZoomOut's spectral sizes in :meth:`CorrespondenceModel.predict`: start, end, step.
+ZOOMOUT_K = (20, 80, 5)
+
+
+def _read(path: MeshLike) -> Data:
+    from torch_acs.io import read_mesh
+
+    return read_mesh(path)
 
 
 class CorrespondenceModel(torch.nn.Module):
@@ -73,15 +81,64 @@ class CorrespondenceModel(torch.nn.Module):
         data = self.prepare(mesh)
         device = next(self.net.parameters()).device
         self.net.eval()
-        out = self.net(data.to(device))
+        from torch_acs.experiment.training import autocast
+
+        with autocast(self.config.precision, device):
+            out = self.net(data.to(device))
+        out = out.float()
         if getattr(data, "orig_index", None) is not None:
             out = to_original_vertices(out, data.orig_index, data.orig_bary)
         return out.cpu()
 
-    def predict(self, mesh: MeshLike) -> Tensor:
+    def predict(self, mesh: MeshLike, refine: Optional[str] = None,
+                reference: Optional[MeshLike] = None) -> Tensor:
         """The corresponding reference vertex (0-based) of every vertex of
-        ``mesh``: LongTensor ``[N]``."""
-        return self.scores(mesh).argmax(dim=1)
+        ``mesh``: LongTensor ``[N]``.
+
+        ``refine="zoomout"`` refines the network's map by ZoomOut
+        (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
+        ``k`` = 20 → 80 in steps of 5): smoother, fewer far-off vertices,
+        fewer exact hits (see the README's remeshing table).  It needs the
+        reference mesh, ``reference`` (a ``Data`` or a mesh file; default: the
+        FAUST template ``tr_reg_000`` read from ``$TORCH_ACS_FAUST``, which
+        cannot ship with the package).
+        """
+        if refine is None:
+            return self.scores(mesh).argmax(dim=1)
+        if refine != "zoomout":
+            raise ValueError(f"refine must be None or 'zoomout', got {refine!r}")
+        from torch_acs.refine import laplacian_basis, zoomout
+
+        ref_basis = self._reference_basis(reference)
+        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        pred = self.scores(shape).argmax(dim=1)
+        basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
+                                ZOOMOUT_K[1], unit_area=True)
+        start, end, step = ZOOMOUT_K
+        return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
+
+    def _reference_basis(self, reference: Optional[MeshLike]):
+        from torch_acs.refine import laplacian_basis
+
+        if reference is None:
+            from torch_acs.datasets.faust import load_faust_mesh
+
+            reference = load_faust_mesh(0)
+        elif not isinstance(reference, Data):
+            reference = _read(reference)
+        import hashlib
+
+        key = hashlib.sha1(reference.pos.detach().cpu().numpy().tobytes()
+                           + reference.face.detach().cpu().numpy().tobytes()).hexdigest()
+        cached = getattr(self, "_ref_basis", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        if reference.num_nodes != self.num_classes:
+            raise ValueError(f"the reference has {reference.num_nodes} vertices, the network "
+                             f"predicts {self.num_classes} classes")
+        basis = laplacian_basis(reference.pos, reference.face, ZOOMOUT_K[1], unit_area=True)
+        self._ref_basis = (key, basis)
+        return basis
 
     def forward(self, mesh: MeshLike) -> Tensor:
         return self.predict(mesh)

@@ -79,7 +79,7 @@ def cotangent_stiffness(pos: np.ndarray, face: np.ndarray) -> sp.csr_matrix:
     return ((stiff + stiff.T) * 0.5).tocsr()
 
 
-def laplacian_basis(pos, face, k: int) -> SpectralBasis:
+def laplacian_basis(pos, face, k: int, unit_area: bool = False) -> SpectralBasis:
     r"""First ``k`` eigenpairs of :math:`S \phi = \lambda M \phi` (cotangent
     stiffness, lumped mass), by shift-invert Lanczos around :math:`-10^{-8}`.
 
@@ -87,6 +87,11 @@ def laplacian_basis(pos, face, k: int) -> SpectralBasis:
         pos (Tensor or array): ``[N, 3]`` vertex positions.
         face (Tensor or array): ``[F, 3]`` or PyG's ``[3, F]`` triangles.
         k (int): Number of eigenpairs, ``k < N``.
+        unit_area (bool): Scale the mesh to total area 1 first (eigenvalues
+            times the area, eigenvectors divided by its square root), so
+            that bases of differently scaled shapes are comparable, as
+            :func:`functional_map` and :func:`point_map` need.
+            (default: :obj:`False`)
 
     Returns:
         :class:`SpectralBasis`, eigenvectors M-orthonormal, eigenvalues ascending.
@@ -94,6 +99,11 @@ def laplacian_basis(pos, face, k: int) -> SpectralBasis:
     pos = _as_numpy(pos, np.float64)
     face = _faces_rows(face)
     n = len(pos)
+    if unit_area:
+        area = vertex_masses(pos, face, n).sum()
+        if not area > 0:
+            raise ValueError('the mesh has no area to normalise')
+        pos = pos / np.sqrt(area)
     if not 0 < k < n:
         raise ValueError(f'k must be in 1..{n - 1}, got {k}')
     stiff = cotangent_stiffness(pos, face)
