@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     geodesic = GeodesicDistances(data.reference.pos, data.reference.face,
                                  cache_dir=cfg.geodesic_cache, progress=False)
     t0 = time.perf_counter()
-    preds = predict(model, tests, device)
+    preds = predict(model, tests, device, precision=cfg.precision)
     pred = torch.cat(preds)
     target = torch.cat([targets(d).cpu() for d in tests])
     labelled = target >= 0

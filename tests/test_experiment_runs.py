@@ -336,3 +336,29 @@ def test_readme_main_job_script_runs_the_experiment(tmp_path):
                           env={**__import__("os").environ, "TORCH_ACS_VENV": str(venv)})
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "| acscnn |" in proc.stdout and "| gcn |" in proc.stdout
+
+
+def test_bf16_precision_runs_the_network_in_bfloat16(meshes):
+    """precision='bf16': the head's products run in bfloat16 under autocast, the
+    loss stays float32 and close to the fp32 one; evaluation returns labels."""
+    from torch_acs.experiment.training import autocast, predict, train_epoch
+
+    torch.manual_seed(0)
+    model = build_model("acscnn", meshes[0].num_nodes, **SMALL, **OPTIONS["acscnn"])
+    twin = build_model("acscnn", meshes[0].num_nodes, **SMALL, **OPTIONS["acscnn"])
+    twin.load_state_dict(model.state_dict())
+    seen = []
+    handle = model.net.lin2.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    losses = {}
+    for precision, net in (("bf16", model), ("fp32", twin)):
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        losses[precision] = train_epoch(net, opt, meshes, 1, 0, False, precision)[0]
+    handle.remove()
+    assert len(seen) == len(meshes) and set(seen) == {torch.bfloat16}
+    assert np.isfinite(losses["bf16"])
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.05)
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    preds = predict(model, meshes, "cpu", precision="bf16")
+    assert [p.dtype for p in preds] == [torch.long] * 2
+    with pytest.raises(ValueError, match="precision"):
+        autocast("fp16", "cpu")

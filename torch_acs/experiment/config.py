@@ -122,6 +122,10 @@ class RunConfig:
                          resume="free")
     curve_every: int = _f(0, "full Princeton curve every N epochs (0: only at the end)",
                           resume="free")
+    precision: str = _f("fp32", "arithmetic of training and evaluation: fp32, or bf16 "
+                                "(torch.autocast to bfloat16: dense products and the head in "
+                                "bfloat16, parameters, optimiser and loss in float32)",
+                        choices=("fp32", "bf16"))
     # execution
     out: Optional[str] = _f(None, "run folder (default: runs/<model>_<dataset>_s<seed>)",
                             resume="free")

@@ -98,9 +98,20 @@ def make_optimiser(cfg: RunConfig, model: torch.nn.Module):
     return opt, sched
 
 
-def train_epoch(model, opt, train: List, epoch: int, seed: int, progress: bool):
+def autocast(precision: str, device) -> "torch.autocast":
+    """The context of a run's ``precision``: ``torch.autocast`` to bfloat16
+    for ``"bf16"``, a disabled one for ``"fp32"``."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16,
+                          enabled=precision == "bf16")
+
+
+def train_epoch(model, opt, train: List, epoch: int, seed: int, progress: bool,
+                precision: str = "fp32"):
     """One epoch over ``train`` in an order seeded by ``(seed, epoch)``;
-    returns ``(mean loss, train exact-hit rate)``."""
+    returns ``(mean loss, train exact-hit rate)``.  ``precision``: see
+    :func:`autocast` (the loss is computed in float32 either way)."""
     model.train()
     seed_everything(epoch_seed(seed, epoch))
     order = torch.randperm(len(train)).tolist()
@@ -110,7 +121,9 @@ def train_epoch(model, opt, train: List, epoch: int, seed: int, progress: bool):
     for index in bar:
         data = train[index]
         opt.zero_grad(set_to_none=True)
-        out = model(data)
+        with autocast(precision, data.pos.device):
+            out = model(data)
+        out = out.float()
         loss = F.cross_entropy(out, data.y, ignore_index=-1)  # -1: unlabelled vertex
         loss.backward()
         opt.step()
@@ -137,7 +150,8 @@ def exact_hit_rate(pred: torch.Tensor, target: torch.Tensor) -> float:
 
 
 @torch.no_grad()
-def predict(model, shapes, device, progress: bool = False) -> List[torch.Tensor]:
+def predict(model, shapes, device, progress: bool = False,
+            precision: str = "fp32") -> List[torch.Tensor]:
     """Argmax predictions of every shape (int64 on the CPU); for a remeshed
     shape, on its original vertices (class scores carried back barycentrically,
     :func:`torch_acs.transforms.remesh.to_original_vertices`)."""
@@ -148,7 +162,9 @@ def predict(model, shapes, device, progress: bool = False) -> List[torch.Tensor]
     for d in tqdm(shapes, desc="eval", leave=False, disable=None if progress else True,
                   unit="shape"):
         d = d.to(device)
-        scores = model(d)
+        with autocast(precision, device):
+            scores = model(d)
+        scores = scores.float()
         if getattr(d, "orig_index", None) is not None:
             scores = to_original_vertices(scores, d.orig_index, d.orig_bary)
         preds.append(scores.argmax(dim=1).cpu())
@@ -263,13 +279,15 @@ def _train(requested: RunConfig, resume: bool, overwrite: bool,
         epoch = epoch_done + 1
         t0 = time.perf_counter()
         lr = opt.param_groups[0]["lr"]
-        loss, train_acc = train_epoch(model, opt, data.train, epoch, cfg.seed, cfg.progress)
+        loss, train_acc = train_epoch(model, opt, data.train, epoch, cfg.seed, cfg.progress,
+                                      cfg.precision)
         t1 = time.perf_counter()
         if not math.isfinite(loss):
             log(f"epoch {epoch}: loss is {loss}; stopping")
             raise RunError(f"epoch {epoch}: the loss diverged ({loss})")
         evaluate = epoch == cfg.epochs or epoch % max(cfg.eval_every, 1) == 0
-        last_pred = predict(model, data.test, device) if evaluate else None
+        last_pred = (predict(model, data.test, device, precision=cfg.precision)
+                     if evaluate else None)
         acc0 = evaluator.exact(last_pred) if evaluate else None
         entry = {"epoch": epoch, "loss": loss, "train_acc": train_acc, "test_acc_0": acc0,
                  "lr": lr, "time_s": t1 - t0, "eval_s": time.perf_counter() - t1}
@@ -295,7 +313,7 @@ def _train(requested: RunConfig, resume: bool, overwrite: bool,
 
     t0 = time.perf_counter()
     if last_pred is None:  # resumed after the last epoch: evaluate the stored model
-        last_pred = predict(model, data.test, device)
+        last_pred = predict(model, data.test, device, precision=cfg.precision)
     curve = evaluator.curve(last_pred)
     elapsed_eval = time.perf_counter() - t0
     evaluator.save_predictions(out / "predictions.npz", last_pred)
