@@ -1,3 +1,5 @@
+import pytest
+
 from benchmarks.timing import cpu_model, rotated, timed
 
 
@@ -19,3 +21,23 @@ def test_timed_returns_the_result_and_a_duration():
 
 def test_cpu_model_names_something():
     assert isinstance(cpu_model(), str) and cpu_model()
+
+
+def test_spline_speed_benchmark_compares_equal_layers(tmp_path):
+    """``benchmarks speed spline`` on a small mesh: the plain-torch SplineConv and
+    torch-spline-conv's kernels give the same output and gradient."""
+    pytest.importorskip("torch_spline_conv")
+    from benchmarks.speed import spline
+    from torch_acs.geometry.primitives import icosphere
+
+    pos, face = icosphere(2)
+    path = tmp_path / "sphere.off"
+    path.write_text("\n".join(["OFF", f"{len(pos)} {len(face)} 0"]
+                              + [" ".join(map(str, p)) for p in pos]
+                              + ["3 " + " ".join(map(str, f)) for f in face]) + "\n")
+    res = spline.main(["--mesh", str(path), "--channels", "8", "--reps", "1",
+                       "--out", str(tmp_path / "s.json")])
+    assert res["num_nodes"] == len(pos)
+    assert res["agreement"]["output_rel"] < 1e-5 and res["agreement"]["grad_rel"] < 1e-5
+    assert set(res["median_s"]) == {"torch", "compiled", "torch_basis", "compiled_basis"}
+    assert (tmp_path / "s.json").exists()

@@ -4,7 +4,8 @@
 * ``epoch`` -- a training step of the full ACSCNN network, fast vs released layer;
 * ``albo`` -- ALBOTransform against a released-style pre-computation, by mesh size;
 * ``hparams`` -- layer cost against H, K and width;
-* ``robustness`` -- ALBO pre-processing of large and damaged meshes.
+* ``robustness`` -- ALBO pre-processing of large and damaged meshes;
+* ``spline`` -- SplineConv: the plain-torch layer against torch-spline-conv's kernels.
 
 Every competitor is timed in the same process and run; medians (machines here are noisy).
 """
@@ -14,7 +15,7 @@ import importlib
 import sys
 from typing import Optional, Sequence
 
-BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness")
+BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
