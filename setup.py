@@ -75,6 +75,8 @@ setup(
         "numpy>=1.23",
         "scipy>=1.9",
         "tqdm>=4.60",
+        # one BLAS thread for the lambda* iteration (torch_acs.geometry.albo)
+        "threadpoolctl>=3",
         # isotropic remeshing (torch_acs.transforms.RemeshTransform, the pretrained model)
         "gpytoolbox>=0.3",
     ],

@@ -3,11 +3,16 @@
     python -m benchmarks speed albo                      # 7K, 28K, 110K
     python -m benchmarks speed albo --sizes 7k --repeats 11
     python -m benchmarks speed albo --skip released --out results/albo_speed.json
+    python -m benchmarks speed albo --meshes faust torus --threads 1 default \
+        --previous HEAD --skip released --out results/albo_threads.json
 
 Meshes: FAUST ``tr_reg_000`` (6,890 vertices) and its 4-to-1 midpoint
 subdivisions (:func:`torch_acs.geometry.primitives.subdivide`: 27,554 and
 110,210 vertices). FAUST is read from ``--mesh`` (default
 ``$TORCH_ACS_FAUST/training/registrations/tr_reg_000.ply``), never copied.
+``--meshes torus`` adds a non-FAUST mesh: :func:`jittered_torus`, a torus grid
+of 120 x 60, 240 x 120 and 480 x 240 vertices (7,200, 28,800 and 115,200)
+whose vertices are moved by a fixed pseudo-random offset.
 
 Implementations, all timed in this one process, interleaved (each repeat runs
 every implementation once, in turn), after one warm-up call each:
@@ -32,24 +37,35 @@ Both the CPU time of this process (``time.process_time``: what the work costs
 one core, whatever else the machine runs) and the wall-clock time are
 recorded; medians are reported. BLAS/OpenMP are limited to one thread (set
 before numpy is imported) and, with ``--pin``, the process is bound to one
-core. The slope is the least-squares fit of ``log t`` against ``log N`` over
+core. ``--threads 1 default`` runs the whole benchmark once per thread setting,
+each in a child process (the setting must be made before numpy is imported):
+``1`` sets ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` and ``MKL_NUM_THREADS``
+to 1, ``default`` removes them (the libraries then use every core); the JSON
+then holds one run per setting under ``runs``. The slope is the least-squares fit of ``log t`` against ``log N`` over
 the sizes run, per implementation; ``us/vertex`` is ``t / N``.
 
 The JSON (``--out``, default ``results/albo_speed.json``) holds the machine,
 versions, load average before and after, every sample, medians, ratios
 (``released / ours``, ``previous / ours``), the slopes, and how closely
-``ours`` reproduces ``previous`` (weights and ``lambda*``).
+``ours`` reproduces ``previous`` (weights and ``lambda*``;
+``lambda_rel_over_previous`` gives ``min`` and ``max`` of
+``(ours - previous) / previous``).
 """
 from __future__ import annotations
 
 import os
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+#: Set by the parent of a ``--threads`` child: ``1`` or ``default`` (see the docstring).
+THREADS_ENV = "TORCH_ACS_BENCH_THREADS"
+if os.environ.get(THREADS_ENV, "1") == "1":
+    for _var in THREAD_VARS:
+        os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
 import importlib.util  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -72,7 +88,9 @@ from torch_acs.io.ply import read_ply  # noqa: E402
 
 FAUST = Path(os.environ.get("TORCH_ACS_FAUST", REPO.parent / "shared" / "data" / "MPI-FAUST"))
 FAUST_MESH = FAUST / "training" / "registrations" / "tr_reg_000.ply"
-SIZES = {"7k": 0, "28k": 1, "110k": 2}  # subdivision levels
+SIZES = {"7k": 0, "28k": 1, "110k": 2}  # subdivision levels (torus: grid doublings)
+MESHES = ("faust", "torus")
+THREAD_SETTINGS = ("1", "default")
 DEFAULT_REPEATS = {"7k": 7, "28k": 5, "110k": 3}
 IMPLEMENTATIONS = ("ours", "previous", "released")
 GEOMETRY_FILES = ("__init__", "albo", "curvature", "mesh", "validation", "primitives")
@@ -171,6 +189,19 @@ def released_style_operators(pos, face, alpha: float = 10.0, num_angles: int = 8
     return out
 
 
+def jittered_torus(level: int, seed: int = 0):
+    """A torus grid of ``(120 * 2^level) x (60 * 2^level)`` vertices (radii 1 and
+    0.4), each vertex moved by a normal pseudo-random offset of 0.1 grid
+    spacing (``seed``): a non-FAUST mesh with an irregular triangulation."""
+    from torch_acs.geometry.primitives import torus
+
+    num_major, num_minor = 120 * 2 ** level, 60 * 2 ** level
+    pos, face = torus(num_major, num_minor, 1.0, 0.4)
+    spacing = 2 * np.pi * 0.4 / num_minor
+    pos = pos + np.random.default_rng(seed).normal(scale=0.1 * spacing, size=pos.shape)
+    return pos, face
+
+
 # --------------------------------------------------------------------------
 # The previous version of ours, from git
 # --------------------------------------------------------------------------
@@ -216,31 +247,80 @@ def fit_slope(sizes, times):
 
 def agreement(a, b):
     """How closely ``a`` (ours) reproduces ``b`` (previous): weights and ``lambda*``."""
+    over = (a.lambda_max - b.lambda_max) / b.lambda_max
+    out = {"lambda_rel_over_previous": {"min": float(over.min()), "max": float(over.max())},
+           "max_rel_lambda_diff": float(np.max(np.abs(over)))}
     if not np.array_equal(a.index, b.index):
-        return {"same_index": False}
+        return {"same_index": False, **out}
     scale = float(np.abs(b.weight).max())
     diff = np.abs(a.weight - b.weight)
     return {"same_index": True,
-            "max_abs_weight_diff_over_max_weight": float(diff.max() / scale),
-            "max_rel_lambda_diff": float(np.max(np.abs(a.lambda_max - b.lambda_max)
-                                                / b.lambda_max))}
+            "max_abs_weight_diff_over_max_weight": float(diff.max() / scale), **out}
+
+
+def run_thread_settings(args, argv):
+    """One child process per ``--threads`` setting; their JSON merged under ``runs``."""
+    runs = {}
+    base = [a for a in argv]
+    for setting in args.threads:
+        env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+        env[THREADS_ENV] = setting
+        if setting == "1":
+            env.update({v: "1" for v in THREAD_VARS})
+        with tempfile.TemporaryDirectory(prefix="albo_threads_") as tmp:
+            out = Path(tmp) / "run.json"
+            child = base + ["--threads", setting, "--out", str(out)]
+            print(f"## threads {setting}", flush=True)
+            subprocess.run([sys.executable, "-m", "benchmarks", "speed", "albo"] + child,
+                           cwd=REPO, env=env, check=True)
+            runs[setting] = json.loads(out.read_text())
+    result = {"command": " ".join([Path(sys.executable).name, "-m", "benchmarks", "speed", "albo"]
+                                  + list(argv)),
+              "thread_settings": {"1": {v: "1" for v in THREAD_VARS},
+                                  "default": {v: None for v in THREAD_VARS}},
+              "runs": runs, "summary": {}}
+    # median wall / CPU per mesh, size, implementation and thread setting
+    for setting, run in runs.items():
+        for key, entry in run["sizes"].items():
+            row = result["summary"].setdefault(key, {"num_vertices": entry["num_vertices"]})
+            for impl in entry["median_wall_s"]:
+                row[f"{impl}_threads{setting}"] = {"wall_s": entry["median_wall_s"][impl],
+                                                   "cpu_s": entry["median_cpu_s"][impl]}
+    write_json(args.out, result)
+    print(f"wrote {args.out}")
+    return result
 
 
 def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mesh", default=str(FAUST_MESH))
+    parser.add_argument("--meshes", nargs="+", default=["faust"], choices=MESHES)
     parser.add_argument("--sizes", nargs="+", default=list(SIZES), choices=list(SIZES))
     parser.add_argument("--repeats", type=int, default=None,
                         help="per size (default 7, 5, 3 for 7k, 28k, 110k)")
     parser.add_argument("--skip", nargs="*", default=[], choices=IMPLEMENTATIONS)
     parser.add_argument("--previous", default="b8eede7", help="git revision of 'previous'")
+    parser.add_argument("--threads", nargs="+", default=None, choices=THREAD_SETTINGS,
+                        help="BLAS/OpenMP thread settings, one child process each "
+                             "(default: this process, one thread)")
     parser.add_argument("--pin", action="store_true", help="bind the process to one core")
     parser.add_argument("--out", default=str(REPO / "results" / "albo_speed.json"))
     args = parser.parse_args(argv)
+    here = os.environ.get(THREADS_ENV, "1")
+    if args.threads is not None and args.threads != [here]:
+        rest, skip = [], False
+        for a in argv:  # the children get every option but --threads and --out
+            if skip and not a.startswith("--"):
+                continue
+            skip = a in ("--threads", "--out")
+            if not skip:
+                rest.append(a)
+        return run_thread_settings(args, rest)
 
     if args.pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
-    base_pos, base_face = read_ply(args.mesh)
+    base_pos, base_face = read_ply(args.mesh) if "faust" in args.meshes else (None, None)
     impls = {"ours": albo_operators}
     notes = {}
     if "previous" not in args.skip:
@@ -260,61 +340,80 @@ def main(argv=None):
                     if hasattr(os, "sched_getaffinity") else None,
                     "platform": platform.platform(), "python": platform.python_version(),
                     "numpy": np.__version__, "scipy": scipy.__version__,
-                    "threads": {v: os.environ.get(v) for v in
-                                ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
-                    "pinned": bool(args.pin)},
+                    "threads": {v: os.environ.get(v) for v in THREAD_VARS},
+                    "thread_setting": here, "pinned": bool(args.pin)},
         "load_average_before": list(os.getloadavg()),
         "settings": {"alpha": 10.0, "num_angles": 8, "curvature_smoothing": 10,
-                     "previous_rev": args.previous},
+                     "previous_rev": args.previous, "meshes": args.meshes},
         "notes": notes, "sizes": {},
     }
-    print(f"# one core ({result['machine']['cpu_model']}), load average "
+    print(f"# threads {here} ({result['machine']['cpu_model']}), load average "
           f"{result['load_average_before'][0]:.1f}; median CPU s (wall s)")
-    for size in args.sizes:
-        pos, face = base_pos.astype(np.float64), base_face.astype(np.int64)
-        for _ in range(SIZES[size]):
-            pos, face = subdivide(pos, face)
-        repeats = args.repeats or DEFAULT_REPEATS[size]
-        samples = {k: {"cpu": [], "wall": []} for k in impls}
-        outputs = {}
-        for name, fn in impls.items():  # warm-up
-            outputs[name] = fn(pos, face)
-        for _ in range(repeats):
-            for name, fn in impls.items():
-                _, wall, cpu = timed(fn, pos, face)
-                samples[name]["cpu"].append(cpu)
-                samples[name]["wall"].append(wall)
-        entry = {"num_vertices": int(len(pos)), "num_faces": int(len(face)), "repeats": repeats,
-                 "samples": samples,
-                 "median_cpu_s": {k: float(np.median(v["cpu"])) for k, v in samples.items()},
-                 "median_wall_s": {k: float(np.median(v["wall"])) for k, v in samples.items()}}
-        entry["us_per_vertex_cpu"] = {k: 1e6 * t / len(pos)
-                                      for k, t in entry["median_cpu_s"].items()}
-        entry["ratio_cpu_vs_ours"] = {k: t / entry["median_cpu_s"]["ours"]
-                                      for k, t in entry["median_cpu_s"].items() if k != "ours"}
-        entry["ratio_wall_vs_ours"] = {k: t / entry["median_wall_s"]["ours"]
-                                       for k, t in entry["median_wall_s"].items() if k != "ours"}
-        if "previous" in outputs:
-            entry["ours_vs_previous"] = agreement(outputs["ours"], outputs["previous"])
-        entry["lambda_ours"] = [float(x) for x in outputs["ours"].lambda_max]
-        result["sizes"][size] = entry
-        cells = "  ".join(f"{k} {entry['median_cpu_s'][k]:.3f} ({entry['median_wall_s'][k]:.3f})"
-                          for k in impls)
-        ratios = "  ".join(f"{k}/ours {r:.2f}x" for k, r in entry["ratio_cpu_vs_ours"].items())
-        per_vertex = entry["us_per_vertex_cpu"]["ours"]
-        print(f"N={len(pos):7d}  {cells}  |  ours {per_vertex:.1f} us/vertex  {ratios}",
-              flush=True)
-    sizes_run = [result["sizes"][s]["num_vertices"] for s in args.sizes]
-    result["slope_log_t_vs_log_n"] = {
-        k: {kind: fit_slope(sizes_run, [result["sizes"][s][f"median_{kind}_s"][k]
-                                        for s in args.sizes])
-            for kind in ("cpu", "wall")}
-        for k in impls}
+    keys = []
+    for mesh in args.meshes:
+        for size in args.sizes:
+            if mesh == "faust":
+                pos, face = base_pos.astype(np.float64), base_face.astype(np.int64)
+                for _ in range(SIZES[size]):
+                    pos, face = subdivide(pos, face)
+            else:
+                pos, face = jittered_torus(SIZES[size])
+            # FAUST keeps its old keys ("7k", ...); other meshes are "<mesh>-<size>".
+            key = size if mesh == "faust" else f"{mesh}-{size}"
+            keys.append(key)
+            repeats = args.repeats or DEFAULT_REPEATS[size]
+            samples = {k: {"cpu": [], "wall": []} for k in impls}
+            outputs = {}
+            load = [list(os.getloadavg())]
+            for name, fn in impls.items():  # warm-up
+                outputs[name] = fn(pos, face)
+            for _ in range(repeats):
+                for name, fn in impls.items():
+                    _, wall, cpu = timed(fn, pos, face)
+                    samples[name]["cpu"].append(cpu)
+                    samples[name]["wall"].append(wall)
+            load.append(list(os.getloadavg()))
+            entry = {"mesh": mesh, "num_vertices": int(len(pos)), "num_faces": int(len(face)),
+                     "repeats": repeats, "load_average_before_after": load,
+                     "samples": samples,
+                     "median_cpu_s": {k: float(np.median(v["cpu"])) for k, v in samples.items()},
+                     "median_wall_s": {k: float(np.median(v["wall"]))
+                                       for k, v in samples.items()}}
+            entry["us_per_vertex_cpu"] = {k: 1e6 * t / len(pos)
+                                          for k, t in entry["median_cpu_s"].items()}
+            entry["ratio_cpu_vs_ours"] = {k: t / entry["median_cpu_s"]["ours"]
+                                          for k, t in entry["median_cpu_s"].items() if k != "ours"}
+            entry["ratio_wall_vs_ours"] = {k: t / entry["median_wall_s"]["ours"]
+                                           for k, t in entry["median_wall_s"].items()
+                                           if k != "ours"}
+            if "previous" in outputs:
+                entry["ours_vs_previous"] = agreement(outputs["ours"], outputs["previous"])
+            entry["lambda_ours"] = [float(x) for x in outputs["ours"].lambda_max]
+            result["sizes"][key] = entry
+            cells = "  ".join(f"{k} {entry['median_cpu_s'][k]:.3f} ({entry['median_wall_s'][k]:.3f})"
+                              for k in impls)
+            ratios = "  ".join(f"{k}/ours {r:.2f}x" for k, r in entry["ratio_cpu_vs_ours"].items())
+            per_vertex = entry["us_per_vertex_cpu"]["ours"]
+            print(f"{mesh:5s} N={len(pos):7d}  {cells}  |  ours {per_vertex:.1f} us/vertex  "
+                  f"{ratios}", flush=True)
+    result["slope_log_t_vs_log_n"] = {}
+    for mesh in args.meshes:
+        mesh_keys = [k for k in keys if result["sizes"][k]["mesh"] == mesh]
+        sizes_run = [result["sizes"][k]["num_vertices"] for k in mesh_keys]
+        slopes = {k: {kind: fit_slope(sizes_run, [result["sizes"][s][f"median_{kind}_s"][k]
+                                                  for s in mesh_keys])
+                      for kind in ("cpu", "wall")}
+                  for k in impls}
+        # FAUST's slopes stay where they were; other meshes' under their name
+        if mesh == "faust":
+            result["slope_log_t_vs_log_n"].update(slopes)
+        else:
+            result["slope_log_t_vs_log_n"][mesh] = slopes
+        for k, v in slopes.items():
+            if v["cpu"]:
+                print(f"slope of log t vs log N ({mesh}, {k}): {v['cpu']['slope']:.2f} (CPU), "
+                      f"{v['wall']['slope']:.2f} (wall)")
     result["load_average_after"] = list(os.getloadavg())
-    for k, v in result["slope_log_t_vs_log_n"].items():
-        if v["cpu"]:
-            print(f"slope of log t vs log N ({k}): {v['cpu']['slope']:.2f} (CPU), "
-                  f"{v['wall']['slope']:.2f} (wall)")
     write_json(args.out, result)
     print(f"wrote {args.out}")
     return result

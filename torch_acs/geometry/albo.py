@@ -19,6 +19,7 @@ in :math:`[-1, 1]`.
 from __future__ import annotations
 
 import warnings
+from contextlib import contextmanager
 from typing import NamedTuple
 
 import numpy as np
@@ -339,6 +340,27 @@ def check_albo_parameters(alpha: float, num_angles: int, curvature_smoothing: in
         raise ValueError(f"directions must be one of {DIRECTIONS} (got {directions!r})")
 
 
+_BLAS_CONTROLLER = None
+
+
+@contextmanager
+def single_threaded_blas():
+    """BLAS (numpy's and scipy's OpenBLAS or MKL) and OpenMP limited to one
+    thread inside the block.  The Lanczos iteration for ``lambda*`` is a chain
+    of operations on vectors of ``N`` entries: threads gain little on them and,
+    on a machine whose cores are busy, their wake-ups and spinning made
+    :func:`albo_operators` several times slower with the default thread
+    settings than with ``OMP_NUM_THREADS=1`` (``python -m benchmarks speed
+    albo --threads 1 default`` measures both)."""
+    global _BLAS_CONTROLLER
+    from threadpoolctl import ThreadpoolController
+
+    if _BLAS_CONTROLLER is None:
+        _BLAS_CONTROLLER = ThreadpoolController()
+    with _BLAS_CONTROLLER.limit(limits=1):
+        yield
+
+
 def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
                    num_angles: int = 8, curvature_smoothing: int = 10,
                    directions: str = "robust", theta=None) -> ALBO:
@@ -460,27 +482,28 @@ def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
 
     indptr, indices = pattern_csr(index, num_nodes)
     lam = np.empty(num_angles)
-    v0 = start = None
-    for h in range(num_angles):
-        if alpha == 0 and h:  # the same matrix for every angle
-            lam[h] = lam[0]
-            continue
-        data = np.empty(num_entries)
-        data[to_small] = norm_edge[h]
-        data[to_large] = norm_edge[h]
-        data[loop] = norm_loop[h]
-        matrix = sp.csr_matrix((data, indices, indptr), shape=(num_nodes, num_nodes))
-        if not all_active:
-            matrix = matrix[keep][:, keep]
-        if start is None:
-            start = _lanczos_start(matrix.shape[0])
-            start /= np.linalg.norm(start) if len(start) else 1.0
-            v0 = start
-            workspace = _lanczos_workspace(matrix.shape[0]) if matrix.shape[0] > 64 else None
-        lam[h], vec = _top_eigenpair(matrix, v0, LAMBDA_TOL, 500, stacklevel=2,
-                                     bound=float(bounds[h]), workspace=workspace)
-        # Warm start: neighbouring angles often share their top eigenvector.
-        v0 = start if vec is None else vec + WARM_START_MIX * start
+    with single_threaded_blas():
+        v0 = start = None
+        for h in range(num_angles):
+            if alpha == 0 and h:  # the same matrix for every angle
+                lam[h] = lam[0]
+                continue
+            data = np.empty(num_entries)
+            data[to_small] = norm_edge[h]
+            data[to_large] = norm_edge[h]
+            data[loop] = norm_loop[h]
+            matrix = sp.csr_matrix((data, indices, indptr), shape=(num_nodes, num_nodes))
+            if not all_active:
+                matrix = matrix[keep][:, keep]
+            if start is None:
+                start = _lanczos_start(matrix.shape[0])
+                start /= np.linalg.norm(start) if len(start) else 1.0
+                v0 = start
+                workspace = _lanczos_workspace(matrix.shape[0]) if matrix.shape[0] > 64 else None
+            lam[h], vec = _top_eigenpair(matrix, v0, LAMBDA_TOL, 500, stacklevel=2,
+                                         bound=float(bounds[h]), workspace=workspace)
+            # Warm start: neighbouring angles often share their top eigenvector.
+            v0 = start if vec is None else vec + WARM_START_MIX * start
 
     # L~_ij = (2 / lambda) N_ij sqrt(a_j / a_i) - delta_ij, written as [E', H].
     scaled = (norm_edge * (2.0 / lam)[:, None]).T  # [E, H]
