@@ -17,6 +17,7 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
     "evaluate": ("benchmarks.evaluate", "score a run's checkpoint on whole or cut test shapes"),
     "refine": ("benchmarks.refine", "refine saved predictions (PMF, ZoomOut) and re-score"),
     "export": ("benchmarks.export", "export a finished run as torch_acs.pretrained weights"),
+    "resolution": ("benchmarks.resolution", "the shipped FAUST model on test shapes at other resolutions"),
     "stability": ("benchmarks.stability", "how much first-layer features depend on the triangulation"),
     "device-check": ("benchmarks.device_check", "layer, transform and a training step on a GPU vs the CPU"),
     "ddp": ("benchmarks.ddp", "train with DistributedDataParallel (torchrun)"),

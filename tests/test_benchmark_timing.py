@@ -41,3 +41,22 @@ def test_spline_speed_benchmark_compares_equal_layers(tmp_path):
     assert res["agreement"]["output_rel"] < 1e-5 and res["agreement"]["grad_rel"] < 1e-5
     assert set(res["median_s"]) == {"torch", "compiled", "torch_basis", "compiled_basis"}
     assert (tmp_path / "s.json").exists()
+
+
+def test_resolution_benchmark_helpers():
+    """benchmarks resolution: shape lists, and remeshed copies whose carried
+    labels name the nearest original vertex."""
+    import numpy as np
+    from benchmarks.resolution import parse_shapes, remeshed_shape
+    from torch_acs.geometry.primitives import icosphere
+
+    assert parse_shapes("80-82,90") == [80, 81, 82, 90]
+    pos, face = icosphere(3)
+    mesh, labels = remeshed_shape(pos, face, 300, seed=0)
+    assert 200 < mesh.num_nodes < 400 and labels.shape == (mesh.num_nodes,)
+    new = mesh.pos.double().numpy()
+    nearest = np.argmin(((new[:, None] - pos[None]) ** 2).sum(-1), axis=1)
+    # the carried label is a corner of the closest face: at most one edge from the nearest
+    dist = np.linalg.norm(pos[labels.numpy()] - pos[nearest], axis=1)
+    edge = np.linalg.norm(pos[face[:, 0]] - pos[face[:, 1]], axis=1).max()
+    assert dist.max() <= edge + 1e-9
