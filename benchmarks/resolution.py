@@ -35,9 +35,11 @@ def parse_shapes(text: str):
     return out
 
 
-def remeshed_shape(pos: np.ndarray, face: np.ndarray, vertices: int, seed: int):
+def remeshed_shape(pos: np.ndarray, face: np.ndarray, vertices: int, seed: int,
+                   scale: float = 1.0, shift=(0.0, 0.0, 0.0)):
     """``(Data(pos, face), labels)``: the mesh remeshed to about ``vertices``
-    vertices, shuffled, with the template vertex of every new vertex."""
+    vertices, shuffled (order seeded by ``seed``), with the template vertex of
+    every new vertex; positions ``scale * p + shift`` (in float64, then float32)."""
     from torch_acs.geometry.remesh import (carry_labels, closest_point_map, isotropic_remesh,
                                            resolution_edge_length)
 
@@ -45,7 +47,7 @@ def remeshed_shape(pos: np.ndarray, face: np.ndarray, vertices: int, seed: int):
     fi, bary = closest_point_map(pos, face, new_pos)
     labels = carry_labels(np.arange(len(pos)), face, fi, bary)
     order = np.random.default_rng(seed).permutation(len(new_pos))
-    mesh = Data(pos=torch.tensor(new_pos[order], dtype=torch.float32),
+    mesh = Data(pos=torch.tensor(scale * new_pos[order] + np.asarray(shift), dtype=torch.float32),
                 face=torch.tensor(np.argsort(order)[new_face].T.copy()))
     return mesh, torch.as_tensor(labels[order])
 

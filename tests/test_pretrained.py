@@ -6,8 +6,6 @@ import torch
 from torch_geometric.data import Data
 
 from conftest import FAUST_REG
-from torch_acs.geometry.remesh import (carry_labels, closest_point_map, isotropic_remesh,
-                                       resolution_edge_length)
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.pretrained import faust_correspondence, load_weights
 
@@ -24,18 +22,12 @@ def model():
 def unseen():
     """FAUST tr_reg_085 (a test shape) remeshed to about 3000 vertices (training used
     4000), vertices shuffled, scaled by 1.3 and moved; labels by closest point."""
+    from benchmarks.resolution import remeshed_shape
     from torch_acs.datasets.faust import load_faust_mesh
 
     reg = load_faust_mesh(85)
-    pos, face = reg.pos.double().numpy(), reg.face.numpy().T
-    new_pos, new_face = isotropic_remesh(pos, face, resolution_edge_length(pos, face, 3000))
-    fi, bary = closest_point_map(pos, face, new_pos)
-    labels = carry_labels(np.arange(len(pos)), face, fi, bary)
-    order = np.random.default_rng(0).permutation(len(new_pos))
-    inverse = np.argsort(order)
-    mesh = Data(pos=torch.tensor(1.3 * new_pos[order] + [0.2, -0.1, 0.5], dtype=torch.float32),
-                face=torch.tensor(inverse[new_face].T.copy()))
-    return mesh, torch.as_tensor(labels[order])
+    return remeshed_shape(reg.pos.double().numpy(), reg.face.numpy().T, 3000, seed=0,
+                          scale=1.3, shift=[0.2, -0.1, 0.5])
 
 
 def test_predicts_a_template_vertex_for_every_vertex(model, unseen):
