@@ -102,7 +102,7 @@ def test_weights_round_trip(model, tmp_path):
 # differences between machines (remesher, eigen-solver, BLAS).
 MEAN_ERROR_BOUND = 0.035
 ACC_005_BOUND = 0.85
-# predict(refine="zoomout") measured on the same mesh: mean error 0.0171, acc@0.05 96.4 %,
+# predict(refine="zoomout") measured on the same mesh: mean error 0.0170, acc@0.05 96.4 %,
 # acc@0.1 99.8 % (below the raw bounds, so the refinement must help to pass).
 REFINED_MEAN_ERROR_BOUND = 0.021
 REFINED_ACC_005_BOUND = 0.93
