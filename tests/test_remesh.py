@@ -194,3 +194,110 @@ def test_a_crashing_or_hanging_remesher_becomes_a_clear_error(monkeypatch):
         kept = RemeshTransform(100, on_failure="keep")(data.clone())
     assert torch.equal(kept.pos, data.pos) and torch.equal(kept.y, data.y)
     assert bool((kept.orig_bary.max(dim=1).values > 0.999).all())
+
+
+def _botsch_failing_beyond_one_iteration(monkeypatch):
+    """Makes gpytoolbox's remesher crash whenever it is asked for more than one
+    iteration (the forked child inherits the patch), like it hangs on SCAPE mesh016."""
+    import os
+
+    import gpytoolbox
+
+    real = gpytoolbox.remesh_botsch
+
+    def flaky(v, f, i=10, **kwargs):
+        if i > 1:
+            os._exit(7)
+        return real(v, f, i=i, **kwargs)
+
+    monkeypatch.setattr(gpytoolbox, "remesh_botsch", flaky)
+
+
+def test_fallback_remeshes_one_iteration_per_call(monkeypatch):
+    from torch_acs.geometry import remesh as rm
+    from torch_acs.geometry.validation import MeshWarning
+
+    pos, face = primitives.torus(48, 24)
+    h = rm.resolution_edge_length(pos, face, 600)
+    normal_pos, _ = rm.isotropic_remesh(pos, face, h)
+    _botsch_failing_beyond_one_iteration(monkeypatch)
+    with pytest.raises(rm.RemeshError, match="crashed"):
+        rm.isotropic_remesh(pos, face, h, fallback=False)
+    with pytest.warns(MeshWarning, match="10 of 10 iterations"):
+        new_pos, new_face = rm.isotropic_remesh(pos, face, h)
+    assert abs(len(new_pos) / len(normal_pos) - 1) < 0.1
+    on_surface, _, _ = rm.closest_points(pos, face, new_pos)
+    assert np.abs(on_surface - new_pos).max() < 1e-9
+    lengths = rm.edge_lengths(new_pos, new_face)
+    assert lengths.std() / lengths.mean() < 0.25
+    assert abs(lengths.mean() / h - 1) < 0.25
+    # corner indices cover exactly the new vertices
+    assert new_face.min() == 0 and new_face.max() == len(new_pos) - 1
+    # the transform uses the fallback unless told not to
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T))
+    with pytest.warns(MeshWarning, match="one iteration per call"):
+        out = RemeshTransform(600)(data.clone())
+    assert abs(out.num_nodes / len(normal_pos) - 1) < 0.1
+    with pytest.raises(rm.RemeshError):
+        RemeshTransform(600, fallback=False)(data.clone())
+    assert "fallback=False" in repr(RemeshTransform(600, fallback=False))
+
+
+def test_fallback_stops_at_the_first_failing_iteration(monkeypatch):
+    """Iterations after the first may fail: the result of the ones done is kept."""
+    import os
+
+    import gpytoolbox
+
+    from torch_acs.geometry import remesh as rm
+    from torch_acs.geometry.validation import MeshWarning
+
+    real = gpytoolbox.remesh_botsch
+    calls = {"n": 0}
+
+    def flaky(v, f, i=10, **kwargs):
+        if i > 1 or calls["n"] >= 3:
+            os._exit(7)
+        return real(v, f, i=i, **kwargs)
+
+    pos, face = primitives.torus(48, 24)
+    h = rm.resolution_edge_length(pos, face, 600)
+    monkeypatch.setattr(gpytoolbox, "remesh_botsch", flaky)
+    # the counter lives in the parent: advance it between the forked calls
+    guarded = rm._guarded_botsch
+
+    def counting(*args, **kwargs):
+        out = guarded(*args, **kwargs)
+        calls["n"] += 1
+        return out
+
+    monkeypatch.setattr(rm, "_guarded_botsch", counting)
+    with pytest.warns(MeshWarning, match="3 of 10 iterations"):
+        new_pos, _ = rm.isotropic_remesh(pos, face, h)
+    assert abs(len(new_pos) / 600 - 1) < 0.25
+
+
+def test_scape_mesh016_is_remeshed(monkeypatch):
+    """The SCAPE pose on which gpytoolbox's remesher hangs (with 3-10 iterations) is
+    remeshed by the one-iteration-per-call fallback, near the target size, on the
+    input surface, with edges as uniform as an ordinary remesh's."""
+    import warnings
+
+    from torch_acs.datasets.scape import default_scape_root
+    from torch_acs.geometry import remesh as rm
+    from torch_acs.io import read_mesh
+
+    mesh = read_mesh(default_scape_root() / "meshes" / "mesh016.off")
+    pos = mesh.pos.numpy().astype(np.float64)
+    face = mesh.face.numpy().T.astype(np.int64)
+    h = rm.resolution_edge_length(pos, face, 4000)
+    # the one-shot run is known to hang: let it fail sooner than by default
+    monkeypatch.setattr(rm, "REMESH_TIMEOUT", (16.0, 0.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        new_pos, new_face = rm.isotropic_remesh(pos, face, h)
+    assert 3600 < len(new_pos) < 4400
+    on_surface, _, _ = rm.closest_points(pos, face, new_pos)
+    assert np.abs(on_surface - new_pos).max() < 1e-9
+    lengths = rm.edge_lengths(new_pos, new_face)
+    assert lengths.std() / lengths.mean() < 0.2

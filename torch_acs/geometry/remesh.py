@@ -106,7 +106,7 @@ def resolution_edge_length(pos: np.ndarray, face: np.ndarray, target_vertices: i
 
 def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
                      iterations: int = 10, seed: Optional[int] = None,
-                     jitter: float = 0.0) -> Tuple[np.ndarray, np.ndarray]:
+                     jitter: float = 0.0, fallback: bool = True) -> Tuple[np.ndarray, np.ndarray]:
     """Isotropic remesh of ``(pos [N, 3], face [F, 3])`` to edge length ``target_edge``.
 
     ``gpytoolbox.remesh_botsch`` with projection onto the input surface (see
@@ -120,6 +120,19 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
     about 0.3 so that triangles do not fold). ``seed`` is only used when
     ``jitter > 0``.
 
+    Fallback: ``remesh_botsch`` can loop without end or abort on some inputs
+    (SCAPE ``mesh016``, a clean closed manifold, hangs with 3-10 iterations
+    and target lengths 0.95-1.05 times the one for 4000 vertices), yet
+    finishes a single iteration in about a second. With ``fallback=True`` a
+    failed run (a :class:`RemeshError`) is redone one iteration per call, each
+    call on the previous result under its own time limit, up to
+    ``iterations`` calls or the first failing one, and the vertices are then
+    projected onto the input surface (:func:`closest_points`); a
+    :class:`~torch_acs.geometry.validation.MeshWarning` says so. On
+    ``mesh016`` this gives 4038 vertices for a target of 4000 with edge length
+    std/mean 0.12, as on meshes that need no fallback. If the first single
+    iteration fails too, the :class:`RemeshError` is raised.
+
     Returns ``(pos' [N', 3] float64, face' [F', 3] int64)``.
     """
     pos, face = _as_mesh(pos, face)
@@ -128,7 +141,13 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
     if int(iterations) != iterations or iterations < 1:
         raise ValueError(f"iterations must be a positive integer (got {iterations})")
     _gpytoolbox()  # a clear ImportError here, not in the child process
-    new_pos, new_face = _guarded_botsch(pos, face, float(target_edge), int(iterations))
+    try:
+        new_pos, new_face = _guarded_botsch(pos, face, float(target_edge), int(iterations))
+    except RemeshError as error:
+        if not fallback:
+            raise
+        new_pos, new_face = _stepwise_botsch(pos, face, float(target_edge), int(iterations),
+                                             error)
     if jitter > 0:
         rng = np.random.default_rng(seed)
         moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
@@ -144,6 +163,9 @@ class RemeshError(RuntimeError):
 #: (a FAUST mesh takes about 1 s; SCAPE's mesh016 made ``remesh_botsch`` loop
 #: for minutes, or abort with ``std::bad_alloc`` when its target was jittered).
 REMESH_TIMEOUT = (60.0, 1e-3)
+#: Fraction of :data:`REMESH_TIMEOUT` allowed to each single-iteration call of
+#: the fallback (one iteration on a 25k-face mesh takes about 1 s).
+STEP_TIMEOUT_FRACTION = 0.25
 
 
 def _botsch_child(conn, pos, face, target_edge, iterations):
@@ -155,9 +177,10 @@ def _botsch_child(conn, pos, face, target_edge, iterations):
     conn.close()
 
 
-def _guarded_botsch(pos, face, target_edge, iterations):
+def _guarded_botsch(pos, face, target_edge, iterations, time_fraction=1.0):
     """``remesh_botsch`` in a forked child process, so that a crash (it can abort
-    the whole process from C++) or an endless loop becomes a :class:`RemeshError`."""
+    the whole process from C++) or an endless loop becomes a :class:`RemeshError`
+    (time limit: ``time_fraction`` times :data:`REMESH_TIMEOUT`)."""
     import multiprocessing as mp
 
     ctx = mp.get_context("fork")
@@ -166,7 +189,7 @@ def _guarded_botsch(pos, face, target_edge, iterations):
                        daemon=True)
     proc.start()
     child.close()
-    timeout = REMESH_TIMEOUT[0] + REMESH_TIMEOUT[1] * len(face)
+    timeout = time_fraction * (REMESH_TIMEOUT[0] + REMESH_TIMEOUT[1] * len(face))
     result = None
     try:
         if parent.poll(timeout):
@@ -189,6 +212,31 @@ def _guarded_botsch(pos, face, target_edge, iterations):
     if len(new_face) == 0:
         raise RemeshError("isotropic remeshing returned no triangles")
     return new_pos, new_face
+
+
+def _stepwise_botsch(pos, face, target_edge, iterations, error):
+    """The fallback of :func:`isotropic_remesh`: one ``remesh_botsch`` iteration per
+    guarded call, each on the previous result, then a projection onto the input."""
+    import warnings
+
+    from .validation import MeshWarning
+
+    cur_pos, cur_face = pos, face
+    done = 0
+    for _ in range(iterations):
+        try:
+            cur_pos, cur_face = _guarded_botsch(cur_pos, cur_face, target_edge, 1,
+                                                time_fraction=STEP_TIMEOUT_FRACTION)
+        except RemeshError as step_error:
+            if done == 0:
+                raise RemeshError(f"{error}; redone one iteration at a time, the first "
+                                  f"iteration failed too ({step_error})") from step_error
+            break
+        done += 1
+    warnings.warn(f"{error}; redone one iteration per call instead: {done} of {iterations} "
+                  f"iterations, {len(cur_pos)} vertices", MeshWarning, stacklevel=3)
+    projected, _, _ = closest_points(pos, face, cur_pos)
+    return projected, cur_face
 
 
 # --------------------------------------------------------------------------- closest points

@@ -88,15 +88,20 @@ class RemeshTransform(BaseTransform):
             self-touching poses): ``"raise"`` it, or ``"keep"`` the mesh as it is
             with a :class:`~torch_acs.geometry.validation.MeshWarning` (the maps
             are then the identity). (default: :obj:`"raise"`)
+        fallback (bool, optional): Before giving up on a mesh, redo the remesh
+            one iteration per call
+            (:func:`~torch_acs.geometry.remesh.isotropic_remesh`'s fallback,
+            which rescues SCAPE ``mesh016``). (default: :obj:`True`)
     """
 
     def __init__(self, num_vertices: int = 4000, iterations: int = 10,
                  length_jitter: float = 0.0, vertex_jitter: float = 0.0,
                  seed: Optional[int] = None, keep_map: bool = True,
-                 on_failure: str = "raise"):
+                 on_failure: str = "raise", fallback: bool = True):
         if on_failure not in ("raise", "keep"):
             raise ValueError(f"on_failure must be 'raise' or 'keep' (got {on_failure!r})")
         self.on_failure = on_failure
+        self.fallback = bool(fallback)
         if int(num_vertices) != num_vertices or num_vertices < 4:
             raise ValueError(f"num_vertices must be an integer >= 4 (got {num_vertices})")
         if int(iterations) != iterations or iterations < 1:
@@ -120,7 +125,7 @@ class RemeshTransform(BaseTransform):
             h *= self._rng.uniform(1.0 - self.length_jitter, 1.0 + self.length_jitter)
         sub_seed = int(self._rng.integers(2 ** 63)) if self.vertex_jitter > 0 else None
         return isotropic_remesh(pos, face, h, iterations=self.iterations, seed=sub_seed,
-                                jitter=self.vertex_jitter)
+                                jitter=self.vertex_jitter, fallback=self.fallback)
 
     def forward(self, data: Data) -> Data:
         pos_t, face_t = getattr(data, "pos", None), getattr(data, "face", None)
@@ -160,7 +165,8 @@ class RemeshTransform(BaseTransform):
         return (f"{self.__class__.__name__}(num_vertices={self.num_vertices}, "
                 f"iterations={self.iterations}, length_jitter={self.length_jitter}, "
                 f"vertex_jitter={self.vertex_jitter}, seed={self.seed}, "
-                f"keep_map={self.keep_map}, on_failure={self.on_failure!r})")
+                f"keep_map={self.keep_map}, on_failure={self.on_failure!r}, "
+                f"fallback={self.fallback})")
 
 
 def to_original_vertices(values: torch.Tensor, orig_index: torch.Tensor,
