@@ -43,6 +43,30 @@ def test_spline_speed_benchmark_compares_equal_layers(tmp_path):
     assert (tmp_path / "s.json").exists()
 
 
+def test_shot_speed_benchmark_rows(tmp_path):
+    """``benchmarks speed shot`` on a small mesh file: one row per mesh, its pair
+    count that of a brute-force radius search, timings from every repetition."""
+    import numpy as np
+
+    from benchmarks.speed import shot
+    from torch_acs.geometry.primitives import icosphere
+    from torch_acs.geometry.shot import default_shot_radius
+
+    pos, face = icosphere(3)
+    path = tmp_path / "sphere.off"
+    path.write_text("\n".join(["OFF", f"{len(pos)} {len(face)} 0"]
+                              + [" ".join(map(repr, p)) for p in pos.tolist()]
+                              + ["3 " + " ".join(map(str, f)) for f in face]) + "\n")
+    res = shot.main(["--meshes", str(path), str(tmp_path / "missing.off"), "--reps", "2",
+                     "--out", str(tmp_path / "s.json")])
+    (row,) = res["rows"]
+    assert row["vertices"] == len(pos) and len(row["cpu_s_all"]) == 2
+    radius = default_shot_radius(pos, face)
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    assert row["pairs"] == int((d <= radius).sum() - len(pos))
+    assert (tmp_path / "s.json").exists()
+
+
 def test_resolution_benchmark_helpers():
     """benchmarks resolution: shape lists, and remeshed copies whose carried
     labels name the nearest original vertex."""

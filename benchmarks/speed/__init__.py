@@ -5,7 +5,8 @@
 * ``albo`` -- ALBOTransform against a released-style pre-computation, by mesh size;
 * ``hparams`` -- layer cost against H, K and width;
 * ``robustness`` -- ALBO pre-processing of large and damaged meshes;
-* ``spline`` -- SplineConv: the plain-torch layer against torch-spline-conv's kernels.
+* ``spline`` -- SplineConv: the plain-torch layer against torch-spline-conv's kernels;
+* ``shot`` -- SHOT descriptors per mesh, against the 0.5 s target.
 
 Every competitor is timed in the same process and run; medians (machines here are noisy).
 """
@@ -15,7 +16,7 @@ import importlib
 import sys
 from typing import Optional, Sequence
 
-BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline")
+BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline", "shot")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
