@@ -52,7 +52,7 @@ def test_accuracy_on_an_unseen_remeshed_shape(model, unseen):
     assert curve[0.05] > ACC_005_BOUND, curve[0.05]
 
 
-def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen):
+def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypatch):
     """predict(refine='zoomout') with the FAUST template as the default reference."""
     from torch_acs.datasets.faust import load_faust_mesh
 
@@ -63,6 +63,13 @@ def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen):
     curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
     assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
     assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
+    # the default reference is read and its basis computed once per model
+    import torch_acs.datasets.faust as faust_module
+
+    monkeypatch.setattr(faust_module, "load_faust_mesh",
+                        lambda *a, **k: pytest.fail("the template was read again"))
+    assert model._reference_basis(None) is model._ref_basis[1]
+    monkeypatch.undo()
     with pytest.raises(ValueError, match="refine must be"):
         model.predict(mesh, refine="pmf")
     wrong = Data(pos=template.pos[:100], face=template.face[:, :10])

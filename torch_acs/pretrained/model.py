@@ -120,19 +120,23 @@ class CorrespondenceModel(torch.nn.Module):
     def _reference_basis(self, reference: Optional[MeshLike]):
         from torch_acs.refine import laplacian_basis
 
-        if reference is None:
-            from torch_acs.datasets.faust import load_faust_mesh
-
-            reference = load_faust_mesh(0)
-        elif not isinstance(reference, Data):
-            reference = _read(reference)
-        import hashlib
-
-        key = hashlib.sha1(reference.pos.detach().cpu().numpy().tobytes()
-                           + reference.face.detach().cpu().numpy().tobytes()).hexdigest()
         cached = getattr(self, "_ref_basis", None)
-        if cached is not None and cached[0] == key:
-            return cached[1]
+        if reference is None:  # the FAUST template: keyed by its location, read once
+            from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
+
+            key = f"faust-template:{default_faust_root()}"
+            if cached is not None and cached[0] == key:
+                return cached[1]
+            reference = load_faust_mesh(0)
+        else:
+            import hashlib
+
+            if not isinstance(reference, Data):
+                reference = _read(reference)
+            key = hashlib.sha1(reference.pos.detach().cpu().numpy().tobytes()
+                               + reference.face.detach().cpu().numpy().tobytes()).hexdigest()
+            if cached is not None and cached[0] == key:
+                return cached[1]
         if reference.num_nodes != self.num_classes:
             raise ValueError(f"the reference has {reference.num_nodes} vertices, the network "
                              f"predicts {self.num_classes} classes")
