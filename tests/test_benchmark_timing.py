@@ -67,6 +67,30 @@ def test_shot_speed_benchmark_rows(tmp_path):
     assert (tmp_path / "s.json").exists()
 
 
+def test_albo_thread_children_get_every_option_but_threads_and_out(monkeypatch):
+    """``benchmarks speed albo --threads ...`` re-runs itself once per setting: the
+    child options, rebuilt from the parsed arguments, parse back to the same values."""
+    import os
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.setenv(var, os.environ.get(var, "0"))  # restored after the test
+        monkeypatch.delenv(var)
+    from benchmarks.speed import albo
+
+    argv = ["--meshes", "faust", "torus", "--threads", "1", "default", "--out", "x.json",
+            "--sizes", "7k", "--repeats", "2", "--skip", "released", "--previous", "HEAD",
+            "--pin"]
+    args = albo.build_parser().parse_args(argv)
+    child = albo.child_options(args)
+    assert "--threads" not in " ".join(child) and "--out" not in child
+    again = albo.build_parser().parse_args(child)
+    for key, value in vars(args).items():
+        if key not in ("threads", "out"):
+            assert getattr(again, key) == value, key
+    plain = albo.child_options(albo.build_parser().parse_args([]))
+    assert "--repeats" not in plain and "--skip" not in plain and "--pin" not in plain
+
+
 def test_resolution_benchmark_helpers():
     """benchmarks resolution: shape lists, and remeshed copies whose carried
     labels name the nearest original vertex."""

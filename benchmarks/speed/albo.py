@@ -258,10 +258,25 @@ def agreement(a, b):
             "max_abs_weight_diff_over_max_weight": float(diff.max() / scale), **out}
 
 
+def child_options(args) -> list:
+    """The options of ``args`` that a per-thread-setting child gets: all but
+    ``--threads`` and ``--out``, rebuilt from the parsed values."""
+    opts = ["--mesh", args.mesh, "--meshes", *args.meshes, "--sizes", *args.sizes,
+            "--previous", args.previous]
+    if args.repeats is not None:
+        opts += ["--repeats", str(args.repeats)]
+    if args.skip:
+        opts += ["--skip", *args.skip]
+    if args.pin:
+        opts.append("--pin")
+    return opts
+
+
 def run_thread_settings(args, argv):
-    """One child process per ``--threads`` setting; their JSON merged under ``runs``."""
+    """One child process per ``--threads`` setting; their JSON merged under ``runs``
+    (``argv``: this invocation's arguments, for the record)."""
     runs = {}
-    base = [a for a in argv]
+    base = child_options(args)
     for setting in args.threads:
         env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
         env[THREADS_ENV] = setting
@@ -291,8 +306,8 @@ def run_thread_settings(args, argv):
     return result
 
 
-def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line options (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mesh", default=str(FAUST_MESH))
     parser.add_argument("--meshes", nargs="+", default=["faust"], choices=MESHES)
@@ -306,17 +321,15 @@ def main(argv=None):
                              "(default: this process, one thread)")
     parser.add_argument("--pin", action="store_true", help="bind the process to one core")
     parser.add_argument("--out", default=str(REPO / "results" / "albo_speed.json"))
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
     here = os.environ.get(THREADS_ENV, "1")
     if args.threads is not None and args.threads != [here]:
-        rest, skip = [], False
-        for a in argv:  # the children get every option but --threads and --out
-            if skip and not a.startswith("--"):
-                continue
-            skip = a in ("--threads", "--out")
-            if not skip:
-                rest.append(a)
-        return run_thread_settings(args, rest)
+        return run_thread_settings(args, argv)
 
     if args.pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
