@@ -46,6 +46,8 @@ def test_accuracy_on_an_unseen_remeshed_shape(model, unseen):
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     res = princeton_curve(model.predict(mesh), truth, geodesic)
     curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    print(f"plain: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, acc@0.1 {curve[0.1]:.4f}, "
+          f"mean {res['mean_error']:.4f}")
     # Bounds below what the shipped weights measured here (README: mean error
     # and acc@0.05 of this very test), far above chance (mean error ~0.5).
     assert res["mean_error"] < MEAN_ERROR_BOUND, res["mean_error"]
@@ -61,8 +63,11 @@ def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypat
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     res = princeton_curve(model.predict(mesh, refine="zoomout"), truth, geodesic)
     curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    print(f"zoomout: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, "
+          f"acc@0.1 {curve[0.1]:.4f}, mean {res['mean_error']:.4f}")
     assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
     assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
+    assert curve[0.1] > REFINED_ACC_01_BOUND, curve[0.1]
     # the default reference is read and its basis computed once per model
     import torch_acs.datasets.faust as faust_module
 
@@ -75,6 +80,32 @@ def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypat
     wrong = Data(pos=template.pos[:100], face=template.face[:, :10])
     with pytest.raises(ValueError, match="6890 classes"):
         model.predict(mesh, refine="zoomout", reference=wrong)
+
+
+def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen):
+    """The unseen mesh turned to face backwards: the plain map breaks down (the
+    input includes coordinates), predict(orient=True) finds the turn back and
+    scores as well as the plain map of the mesh as it was."""
+    import math
+
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.pretrained.model import rotate_about_y
+
+    mesh, truth = unseen
+    template = load_faust_mesh(0)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    turned = Data(pos=rotate_about_y(mesh.pos, math.pi), face=mesh.face)
+    plain = princeton_curve(model.predict(turned), truth, geodesic)
+    res = princeton_curve(model.predict(turned, orient=True), truth, geodesic)
+    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    print(f"orient on the turned mesh: mean {res['mean_error']:.4f}, acc@0.05 "
+          f"{curve[0.05]:.4f}; plain on it: mean {plain['mean_error']:.4f}")
+    assert res["mean_error"] < MEAN_ERROR_BOUND, res["mean_error"]
+    assert curve[0.05] > ACC_005_BOUND, curve[0.05]
+    assert plain["mean_error"] > 3 * res["mean_error"], plain["mean_error"]
+    # the turn found is the one applied, undone (the mesh faced like the template)
+    back = model.oriented(turned).yaw
+    assert abs(math.remainder(back + math.pi, 2 * math.pi)) < math.radians(25), back
 
 
 def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
@@ -104,12 +135,15 @@ def test_weights_round_trip(model, tmp_path):
         load_weights(tmp_path / "bad.pt")
 
 
-# Measured with the shipped weights on this very mesh (2026-12-16, torch 2.13 CPU): mean
-# error 0.0228, acc@0.05 90.8 %, acc@0.1 98.1 %; the bounds leave room for round-off
-# differences between machines (remesher, eigen-solver, BLAS).
-MEAN_ERROR_BOUND = 0.035
-ACC_005_BOUND = 0.85
-# predict(refine="zoomout") measured on the same mesh: mean error 0.0170, acc@0.05 96.4 %,
-# acc@0.1 99.8 % (below the raw bounds, so the refinement must help to pass).
+# Measured with the shipped weights (the 20-epoch 3a run) on this very mesh (2026-12-17,
+# torch 2.13 CPU): mean error 0.0175, acc@0 35.5 %, acc@0.05 94.9 %, acc@0.1 99.2 %; the
+# bounds leave room for round-off differences between machines (remesher, eigen-solver, BLAS).
+# The same mesh turned by 180 degrees: plain map mean error 0.289, orient=True 0.0174.
+MEAN_ERROR_BOUND = 0.025
+ACC_005_BOUND = 0.91
+# predict(refine="zoomout") measured on the same mesh: mean error 0.0169, acc@0.05 96.5 %,
+# acc@0.1 99.9 % (the acc bounds lie above the plain map's figures, so the refinement must
+# help to pass).
 REFINED_MEAN_ERROR_BOUND = 0.021
-REFINED_ACC_005_BOUND = 0.93
+REFINED_ACC_005_BOUND = 0.955
+REFINED_ACC_01_BOUND = 0.995

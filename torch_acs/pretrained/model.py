@@ -21,6 +21,62 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 MeshLike = Union[Data, str, os.PathLike]
 #: ZoomOut's spectral sizes in :meth:`CorrespondenceModel.predict`: start, end, step.
 ZOOMOUT_K = (20, 80, 5)
+#: The torso of the reference for ``predict(orient=True)``, in the FAUST frame
+#: (metres, +y up): vertices with ``TORSO_Y[0] < y < TORSO_Y[1]`` and
+#: ``|x - median x| < TORSO_HALF_WIDTH`` (993 of the template's 6890: chest,
+#: belly and back between hips and shoulders, no arms), the most rigid part of
+#: a body, so its turn about the vertical axis is well defined in any pose.
+TORSO_Y = (-0.25, 0.3)
+TORSO_HALF_WIDTH = 0.15
+
+
+def torso_mask(ref_pos: Tensor) -> Tensor:
+    """Bool ``[N_R]``: the reference vertices of :data:`TORSO_Y` / :data:`TORSO_HALF_WIDTH`."""
+    x, y = ref_pos[:, 0], ref_pos[:, 1]
+    return (y > TORSO_Y[0]) & (y < TORSO_Y[1]) & ((x - x.median()).abs() < TORSO_HALF_WIDTH)
+
+
+def yaw_to_reference(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor) -> float:
+    r"""Angle :math:`\varphi` (radians) of the rotation about the vertical axis ``+y``,
+    :math:`(x, z) \mapsto (x\cos\varphi + z\sin\varphi, -x\sin\varphi + z\cos\varphi)`,
+    that best turns the points ``pos[i]`` onto ``ref_pos[pred[i]]`` over the ``i``
+    with ``mask[pred[i]]``, both sets centred (least squares in the ``xz`` plane:
+    :math:`\varphi = \operatorname{atan2}(\sum X_z Y_x - X_x Y_z, \sum X_x Y_x + X_z Y_z)`).
+    ``pos [N, 3]``, ``ref_pos [N_R, 3]``, ``pred [N]``, ``mask [N_R]`` bool."""
+    keep = mask[pred]
+    X = pos[keep].double()
+    Y = ref_pos[pred[keep]].double()
+    X = X - X.mean(0)
+    Y = Y - Y.mean(0)
+    sin = (X[:, 2] * Y[:, 0] - X[:, 0] * Y[:, 2]).sum()
+    cos = (X[:, 0] * Y[:, 0] + X[:, 2] * Y[:, 2]).sum()
+    return float(torch.atan2(sin, cos))
+
+
+def torso_residual(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor,
+                   angle: float) -> float:
+    """How badly the torso points of ``pos`` (those with ``mask[pred[i]]``), turned by
+    ``angle`` and scaled by the best factor, miss their predicted reference points,
+    both sets centred: rms distance over the rms spread of the reference points
+    (0 for a perfect map of a rigidly moved and scaled torso)."""
+    keep = mask[pred]
+    X = rotate_about_y(pos[keep].double(), angle)
+    Y = ref_pos[pred[keep]].double()
+    X = X - X.mean(0)
+    Y = Y - Y.mean(0)
+    scale = (X * Y).sum() / (X * X).sum().clamp_min(1e-30)
+    return float(((scale * X - Y) ** 2).sum(1).mean().sqrt() / (Y ** 2).sum(1).mean().sqrt())
+
+
+def rotate_about_y(pos: Tensor, angle: float) -> Tensor:
+    """``pos [N, 3]`` turned by ``angle`` (radians, the convention of
+    :func:`yaw_to_reference`) about the vertical line through its centroid."""
+    import math
+
+    c, s = math.cos(angle), math.sin(angle)
+    rot = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64)
+    centre = pos.double().mean(0)
+    return ((pos.double() - centre) @ rot.T + centre).to(pos.dtype)
 
 
 def _read(path: MeshLike) -> Data:
@@ -91,9 +147,22 @@ class CorrespondenceModel(torch.nn.Module):
         return out.cpu()
 
     def predict(self, mesh: MeshLike, refine: Optional[str] = None,
-                reference: Optional[MeshLike] = None) -> Tensor:
+                reference: Optional[MeshLike] = None, orient: bool = False) -> Tensor:
         """The corresponding reference vertex (0-based) of every vertex of
         ``mesh``: LongTensor ``[N]``.
+
+        ``orient=True`` first turns the mesh about the vertical axis to face
+        like the reference (:meth:`oriented`: four first passes, the mesh
+        turned by 0, 90, 180 and 270 degrees; for each, the turn that best
+        aligns its torso with the reference's, :func:`yaw_to_reference` on
+        :func:`torso_mask`; the start whose aligned torso fits best,
+        :func:`torso_residual`, wins), then runs the network on the mesh so
+        turned (the answer still indexes the vertices as given): five passes
+        in all. The network's input includes coordinates and it was trained on
+        bodies that mostly face one way, so this makes the map independent of
+        which way the mesh faces, and helps turned poses (see the README's
+        orientation table). It needs the reference like ``refine`` does, in
+        the FAUST frame (+y up).
 
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
@@ -103,31 +172,63 @@ class CorrespondenceModel(torch.nn.Module):
         FAUST template ``tr_reg_000`` read from ``$TORCH_ACS_FAUST``, which
         cannot ship with the package).
         """
-        if refine is None:
-            return self.scores(mesh).argmax(dim=1)
-        if refine != "zoomout":
+        if refine not in (None, "zoomout"):
             raise ValueError(f"refine must be None or 'zoomout', got {refine!r}")
+        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        if orient:
+            shape = self.oriented(shape, reference)
+        if refine is None:
+            return self.scores(shape).argmax(dim=1)
         from torch_acs.refine import laplacian_basis, zoomout
 
         ref_basis = self._reference_basis(reference)
-        shape = mesh if isinstance(mesh, Data) else _read(mesh)
         pred = self.scores(shape).argmax(dim=1)
         basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
                                 ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
         return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
 
-    def _reference_basis(self, reference: Optional[MeshLike]):
-        from torch_acs.refine import laplacian_basis
+    def oriented(self, mesh: MeshLike, reference: Optional[MeshLike] = None) -> Data:
+        """A copy of ``mesh`` turned about the vertical axis so that its torso faces
+        like the reference's (the first passes of ``predict(orient=True)``), with
+        the turn (radians) in its ``yaw``; the mesh itself (``yaw = 0``) when no
+        start maps at least 10 vertices to the torso."""
+        import math
 
-        cached = getattr(self, "_ref_basis", None)
-        if reference is None:  # the FAUST template: keyed by its location, read once
+        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        _, ref = self._reference(reference)
+        mask = torso_mask(ref.pos)
+        pos = shape.pos.detach().cpu()
+        best = None
+        for start in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
+            turned = rotate_about_y(pos, start)
+            pred = self.scores(Data(pos=turned, face=shape.face)).argmax(dim=1)
+            if int(mask[pred].sum()) < 10:
+                continue
+            angle = yaw_to_reference(turned, ref.pos, pred, mask)
+            residual = torso_residual(turned, ref.pos, pred, mask, angle)
+            if best is None or residual < best[0]:
+                best = (residual, start + angle)
+        if best is None:
+            out = Data(pos=shape.pos, face=shape.face)
+            out.yaw = 0.0
+            return out
+        yaw = math.remainder(best[1], 2 * math.pi)
+        out = Data(pos=rotate_about_y(pos, yaw), face=shape.face)
+        out.yaw = yaw
+        return out
+
+    def _reference(self, reference: Optional[MeshLike]):
+        """``(key, Data)`` of the reference mesh; the default FAUST template is read
+        once per model (keyed by its location), others are keyed by their content."""
+        if reference is None:
             from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 
             key = f"faust-template:{default_faust_root()}"
-            if cached is not None and cached[0] == key:
-                return cached[1]
-            reference = load_faust_mesh(0)
+            cached = getattr(self, "_ref_mesh", None)
+            if cached is None or cached[0] != key:
+                self._ref_mesh = (key, load_faust_mesh(0))
+            reference = self._ref_mesh[1]
         else:
             import hashlib
 
@@ -135,11 +236,18 @@ class CorrespondenceModel(torch.nn.Module):
                 reference = _read(reference)
             key = hashlib.sha1(reference.pos.detach().cpu().numpy().tobytes()
                                + reference.face.detach().cpu().numpy().tobytes()).hexdigest()
-            if cached is not None and cached[0] == key:
-                return cached[1]
         if reference.num_nodes != self.num_classes:
             raise ValueError(f"the reference has {reference.num_nodes} vertices, the network "
                              f"predicts {self.num_classes} classes")
+        return key, reference
+
+    def _reference_basis(self, reference: Optional[MeshLike]):
+        from torch_acs.refine import laplacian_basis
+
+        key, reference = self._reference(reference)
+        cached = getattr(self, "_ref_basis", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
         basis = laplacian_basis(reference.pos, reference.face, ZOOMOUT_K[1], unit_area=True)
         self._ref_basis = (key, basis)
         return basis

@@ -1,0 +1,107 @@
+"""The shipped FAUST model on test shapes turned about the vertical axis.
+
+    python -m benchmarks orientation --dataset faust_r --yaw 0 90 180 --zoomout-of orient \\
+        --zoomout-yaw 0 --out results/remesh/orientation.json
+
+For every test shape of ``--dataset`` (a registered dataset whose reference is
+the FAUST template: ``faust_r``, ``faust``) and every angle of ``--yaw``
+(degrees; the shape turned about the vertical axis through its centroid,
+:func:`torch_acs.pretrained.model.rotate_about_y`): the shipped model's map
+as is (``raw``) and with ``orient=True`` (``orient``: four first passes from
+turns of 0, 90, 180, 270 degrees estimate the turn from the torso, the last
+pass sees the shape turned to face like the template), and for the angles of
+``--zoomout-yaw`` the maps of ``--zoomout-of`` refined by ZoomOut
+(``zoomout``, ``orient+zoomout``, the settings of
+``predict(refine="zoomout")``). Princeton
+protocol on the template (errors over sqrt(area); unlabelled vertices
+skipped). ``--weights`` scores another weights file.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+from torch_geometric.data import Data
+
+from benchmarks.report import script_command, write_json
+from benchmarks.resolution import _summary
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--dataset", default="faust_r")
+    p.add_argument("--yaw", type=float, nargs="+", default=[0, 90, 180, 270])
+    p.add_argument("--zoomout-yaw", type=float, nargs="*", default=[0])
+    p.add_argument("--zoomout-of", nargs="*", default=["raw", "orient"],
+                   choices=["raw", "orient"], help="maps refined at --zoomout-yaw")
+    p.add_argument("--limit", type=int, default=None, help="first N test shapes only")
+    p.add_argument("--weights", default=None, help="weights file (default: the shipped one)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="JSON report")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from torch_acs.experiment import RunConfig, get_dataset
+    from torch_acs.metrics import GeodesicDistances
+    from torch_acs.pretrained import faust_correspondence, load_weights
+    from torch_acs.pretrained.model import ZOOMOUT_K, rotate_about_y
+    from torch_acs.refine import laplacian_basis, zoomout
+
+    model = faust_correspondence() if args.weights is None else load_weights(args.weights)
+    cfg = RunConfig(dataset=args.dataset, progress=False)
+    shapes, _, _ = get_dataset(args.dataset).loader(cfg, "test", None, None)
+    shapes = shapes[:args.limit] if args.limit else shapes
+    _, template = model._reference(None)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    ref_basis = model._reference_basis(None)
+    start, end, step = ZOOMOUT_K
+    collected, seconds, yaw_found = {}, {}, {}
+    for shape in shapes:
+        name = str(getattr(shape, "name", "?"))
+        target = shape.y.long()
+        basis = None
+        for yaw in args.yaw:
+            mesh = Data(pos=rotate_about_y(shape.pos, math.radians(yaw)), face=shape.face)
+            t0 = time.perf_counter()
+            raw = model.predict(mesh)
+            t1 = time.perf_counter()
+            turned = model.oriented(mesh)
+            oriented = model.scores(turned).argmax(dim=1)
+            t2 = time.perf_counter()
+            preds = {"raw": raw, "orient": oriented}
+            if yaw in args.zoomout_yaw:
+                if basis is None:  # intrinsic: the same for every turn
+                    basis = laplacian_basis(shape.pos, shape.face, end, unit_area=True)
+                for method in args.zoomout_of:
+                    key = "zoomout" if method == "raw" else "orient+zoomout"
+                    preds[key] = torch.from_numpy(
+                        zoomout(preds[method].numpy(), basis, ref_basis, start, end, step))
+            for method, pred in preds.items():
+                collected.setdefault(f"{yaw:g}", {}).setdefault(method, ([], []))
+                collected[f"{yaw:g}"][method][0].append(pred)
+                collected[f"{yaw:g}"][method][1].append(target)
+            seconds.setdefault(f"{yaw:g}", {"raw": [], "orient": []})
+            seconds[f"{yaw:g}"]["raw"].append(t1 - t0)
+            seconds[f"{yaw:g}"]["orient"].append(t2 - t1)
+            found = math.degrees(getattr(turned, "yaw", float("nan")))
+            yaw_found.setdefault(f"{yaw:g}", []).append(found)
+            print(f"{name} yaw {yaw:g}: orient turned it by {found:.0f} deg", flush=True)
+    rows = {}
+    for yaw, methods in collected.items():
+        rows[yaw] = {"turn_found_deg": yaw_found[yaw],
+                     "seconds_per_shape_median": {m: float(np.median(v))
+                                                  for m, v in seconds[yaw].items()}}
+        for method, (preds, targets) in methods.items():
+            rows[yaw][method] = _summary(torch.cat(preds), torch.cat(targets), geodesic)
+        print(f"yaw {yaw:>4}: " + "; ".join(
+            f"{m} mean {rows[yaw][m]['mean_error']:.4f}, acc@0.05 "
+            f"{100 * rows[yaw][m]['acc_0.05']:.2f} %" for m in methods))
+    result = {"command": script_command(argv, "orientation"), "dataset": args.dataset,
+              "shapes": [str(getattr(s, "name", "?")) for s in shapes],
+              "threads": args.threads, "model": repr(model), "rows": rows}
+    if args.out:
+        write_json(args.out, result)
+        print(f"wrote {args.out}")
+    return result
