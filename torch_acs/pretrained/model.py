@@ -159,10 +159,11 @@ class CorrespondenceModel(torch.nn.Module):
         :func:`torso_residual`, wins), then runs the network on the mesh so
         turned (the answer still indexes the vertices as given): five passes
         in all. The network's input includes coordinates and it was trained on
-        bodies that mostly face one way, so this makes the map independent of
-        which way the mesh faces, and helps turned poses (see the README's
-        orientation table). It needs the reference like ``refine`` does, in
-        the FAUST frame (+y up).
+        bodies that mostly face one way; this makes the map independent of
+        which way the mesh faces. On meshes that already face like FAUST's it
+        changes little, and combined with ZoomOut it was worse on sideways
+        poses (see the README's facing-direction table). It needs the
+        reference like ``refine`` does, in the FAUST frame (+y up).
 
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
