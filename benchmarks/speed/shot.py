@@ -19,18 +19,18 @@ import time
 from pathlib import Path
 
 from benchmarks.report import script_command, write_json
-from benchmarks import REPO
 from benchmarks.timing import cpu_model, rotated
 
-SHARED = REPO.parent / "shared" / "data"
-
-
 def default_meshes():
-    faust = Path(os.environ.get("TORCH_ACS_FAUST", SHARED / "MPI-FAUST")) / "training" / "registrations"
-    faust_r = Path(os.environ.get("TORCH_ACS_FAUST_R", SHARED / "FAUST_r")) / "vtx_5k"
-    scape = Path(os.environ.get("TORCH_ACS_SCAPE", SHARED / "SCAPE")) / "meshes"
+    """FAUST tr_reg_000 and 080, FAUST_r tr_reg_080, SCAPE mesh000, where the datasets'
+    own default locations put them (:func:`torch_acs.datasets.default_faust_root` etc.)."""
+    from torch_acs.datasets import (default_faust_remeshed_root, default_faust_root,
+                                    default_scape_root)
+
+    faust = default_faust_root() / "training" / "registrations"
     return [str(faust / "tr_reg_000.ply"), str(faust / "tr_reg_080.ply"),
-            str(faust_r / "tr_reg_080.off"), str(scape / "mesh000.off")]
+            str(default_faust_remeshed_root() / "vtx_5k" / "tr_reg_080.off"),
+            str(default_scape_root() / "meshes" / "mesh000.off")]
 
 
 def main(argv=None):

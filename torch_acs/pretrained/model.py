@@ -36,6 +36,15 @@ def torso_mask(ref_pos: Tensor) -> Tensor:
     return (y > TORSO_Y[0]) & (y < TORSO_Y[1]) & ((x - x.median()).abs() < TORSO_HALF_WIDTH)
 
 
+def _torso_pairs(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor):
+    """``(X, Y)``: the points ``pos[i]`` with ``mask[pred[i]]`` and their predicted
+    reference points ``ref_pos[pred[i]]``, each set centred, float64 ``[M, 3]``."""
+    keep = mask[pred]
+    X = pos[keep].double()
+    Y = ref_pos[pred[keep]].double()
+    return X - X.mean(0), Y - Y.mean(0)
+
+
 def yaw_to_reference(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor) -> float:
     r"""Angle :math:`\varphi` (radians) of the rotation about the vertical axis ``+y``,
     :math:`(x, z) \mapsto (x\cos\varphi + z\sin\varphi, -x\sin\varphi + z\cos\varphi)`,
@@ -43,11 +52,7 @@ def yaw_to_reference(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor) -
     with ``mask[pred[i]]``, both sets centred (least squares in the ``xz`` plane:
     :math:`\varphi = \operatorname{atan2}(\sum X_z Y_x - X_x Y_z, \sum X_x Y_x + X_z Y_z)`).
     ``pos [N, 3]``, ``ref_pos [N_R, 3]``, ``pred [N]``, ``mask [N_R]`` bool."""
-    keep = mask[pred]
-    X = pos[keep].double()
-    Y = ref_pos[pred[keep]].double()
-    X = X - X.mean(0)
-    Y = Y - Y.mean(0)
+    X, Y = _torso_pairs(pos, ref_pos, pred, mask)
     sin = (X[:, 2] * Y[:, 0] - X[:, 0] * Y[:, 2]).sum()
     cos = (X[:, 0] * Y[:, 0] + X[:, 2] * Y[:, 2]).sum()
     return float(torch.atan2(sin, cos))
@@ -59,11 +64,8 @@ def torso_residual(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor,
     ``angle`` and scaled by the best factor, miss their predicted reference points,
     both sets centred: rms distance over the rms spread of the reference points
     (0 for a perfect map of a rigidly moved and scaled torso)."""
-    keep = mask[pred]
-    X = rotate_about_y(pos[keep].double(), angle)
-    Y = ref_pos[pred[keep]].double()
-    X = X - X.mean(0)
-    Y = Y - Y.mean(0)
+    X, Y = _torso_pairs(pos, ref_pos, pred, mask)
+    X = rotate_about_y(X, angle)
     scale = (X * Y).sum() / (X * X).sum().clamp_min(1e-30)
     return float(((scale * X - Y) ** 2).sum(1).mean().sqrt() / (Y ** 2).sum(1).mean().sqrt())
 
