@@ -24,6 +24,7 @@ import torch
 from torch_geometric.data import Data
 
 from benchmarks.report import script_command, write_json
+from torch_acs.metrics import princeton_scores
 
 
 def parse_shapes(text: str):
@@ -50,15 +51,6 @@ def remeshed_shape(pos: np.ndarray, face: np.ndarray, vertices: int, seed: int,
     mesh = Data(pos=torch.tensor(scale * new_pos[order] + np.asarray(shift), dtype=torch.float32),
                 face=torch.tensor(np.argsort(order)[new_face].T.copy()))
     return mesh, torch.as_tensor(labels[order])
-
-
-def _summary(pred, target, geodesic):
-    from torch_acs.metrics import princeton_curve
-
-    res = princeton_curve(pred, target, geodesic)
-    th, curve = np.asarray(res["thresholds"]), np.asarray(res["curve"])
-    return {"mean_error": float(res["mean_error"]),
-            **{f"acc_{r:g}": float(np.interp(r, th, curve)) for r in (0, 0.01, 0.02, 0.05, 0.1)}}
 
 
 def main(argv=None):
@@ -108,7 +100,7 @@ def main(argv=None):
                      "vertices_range": [int(min(sizes[key])), int(max(sizes[key]))]}
         for method in methods:
             preds, targets = collected[key][method]
-            rows[key][method] = _summary(torch.cat(preds), torch.cat(targets), geodesic)
+            rows[key][method] = princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
             rows[key][method]["seconds_per_mesh_median"] = float(np.median(seconds[key][method]))
         print(f"{key:>6}: " + "; ".join(
             f"{m} mean {rows[key][m]['mean_error']:.4f}, acc@0.05 "

@@ -9,8 +9,9 @@ from scipy.sparse.csgraph import dijkstra
 import torch_acs.metrics.geodesic as geodesic_module
 from torch_acs.datasets import default_faust_root, load_faust_mesh
 from torch_acs.datasets.synthetic import fibonacci_sphere, sphere_triangulation
-from torch_acs.metrics import (GeodesicDistances, default_geodesic_cache_dir, geodesic_errors,
-                               heat_geodesic_matrix, princeton_curve)
+from torch_acs.metrics import (REPORT_RADII, GeodesicDistances, default_geodesic_cache_dir,
+                               geodesic_errors, heat_geodesic_matrix, princeton_curve,
+                               princeton_scores, tear_fraction)
 
 FAUST_ROOT = default_faust_root()
 needs_faust = pytest.mark.skipif(
@@ -247,3 +248,76 @@ def test_unlabelled_targets_are_left_out():
         princeton_curve(pred, np.where(labelled, target, -2), matrix, normalise=None)
     with pytest.raises(IndexError):  # a labelled vertex needs a real prediction
         princeton_curve(np.where(labelled, -1, pred), target, matrix, normalise=None)
+
+
+def test_princeton_scores_count_errors_at_each_radius():
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(40, 3))
+    matrix = np.linalg.norm(points[:, None] - points[None], axis=2)
+    target = rng.integers(0, 40, size=300)
+    pred = np.where(rng.random(300) < 0.3, target, rng.integers(0, 40, size=300))
+    target[::7] = -1  # unlabelled: left out
+    keep = target >= 0
+    errors = matrix[pred[keep], target[keep]] / 8.0
+    radii = (0.0, 0.1, 0.25, 0.5)
+    scores = princeton_scores(pred, target, matrix, normalise=8.0, radii=radii)
+    assert list(scores) == ['mean_error', 'acc_0', 'acc_0.1', 'acc_0.25', 'acc_0.5']
+    assert scores['mean_error'] == pytest.approx(errors.mean())
+    for r in radii:
+        assert scores[f'acc_{r:g}'] == pytest.approx(np.mean(errors <= r))
+    assert 0 < scores['acc_0'] < scores['acc_0.25'] < scores['acc_0.5'] < 1
+    # The default radii are the tables' columns, and agree with the curve.
+    curve = princeton_curve(pred, target, matrix, normalise=8.0,
+                            thresholds=np.asarray(REPORT_RADII))
+    default = princeton_scores(pred, target, matrix, normalise=8.0)
+    np.testing.assert_allclose([default[f'acc_{r:g}'] for r in REPORT_RADII], curve['curve'])
+
+
+def _unit_sphere(n=800):
+    directions = fibonacci_sphere(n)
+    return directions, sphere_triangulation(directions)
+
+
+def test_tear_fraction_zero_for_the_identity_and_scale_free():
+    pos, face = _unit_sphere()
+    identity = np.arange(len(pos))
+    assert tear_fraction(pos, face, pos, identity) == 0.0
+    # the same mesh as the reference at another scale, faces as PyG stores them
+    assert tear_fraction(3.0 * pos, torch.from_numpy(face.T), 0.01 * pos,
+                         torch.from_numpy(identity)) == 0.0
+
+
+def test_tear_fraction_counts_the_edges_along_a_swapped_seam():
+    pos, face = _unit_sphere()
+    # A map that is the identity on x < 0 and the mirror x -> -x on x > 0:
+    # both halves map smoothly onto the same half, and the edges crossing
+    # x = 0 stay short, so nothing tears.  Rotating the mirrored half by
+    # 180 degrees about x instead tears every edge crossing x = 0 away from
+    # the x axis.
+    mirror = np.argmin(np.linalg.norm(pos[:, None] * [-1, 1, 1] - pos[None], axis=2), axis=1)
+    turned = np.argmin(np.linalg.norm(pos[:, None] * [-1, -1, -1] - pos[None], axis=2), axis=1)
+    right = pos[:, 0] > 0
+    folded = np.where(right, mirror, np.arange(len(pos)))
+    torn = np.where(right, turned, np.arange(len(pos)))
+    assert tear_fraction(pos, face, pos, folded) < 0.01
+    edges = np.unique(np.sort(np.concatenate([face[:, [0, 1]], face[:, [1, 2]],
+                                              face[:, [2, 0]]]), axis=1), axis=0)
+    crossing = right[edges[:, 0]] != right[edges[:, 1]]
+    # on the seam the two ends land about 2 |y, z| apart, i.e. far for most of it
+    far = crossing & (np.linalg.norm(pos[edges[:, 0], 1:], axis=1) > 0.3)
+    fraction = tear_fraction(pos, face, pos, torn)
+    assert far.mean() * 0.9 <= fraction <= crossing.mean() + 1e-12
+    assert fraction > 0.02
+
+
+def test_tear_fraction_rejects_bad_input():
+    pos, face = _unit_sphere(200)
+    identity = np.arange(len(pos))
+    with pytest.raises(ValueError, match='entries for'):
+        tear_fraction(pos, face, pos, identity[:-1])
+    with pytest.raises(ValueError, match='outside the reference'):
+        tear_fraction(pos, face, pos[:10], identity)
+    with pytest.raises(ValueError, match='non-empty'):
+        tear_fraction(pos, np.zeros((0, 3), np.int64), pos, identity)
+    with pytest.raises(ValueError, match='factor'):
+        tear_fraction(pos, face, pos, identity, factor=0)

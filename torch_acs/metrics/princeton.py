@@ -39,6 +39,10 @@ from torch_acs.metrics.geodesic import GeodesicDistances
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
 
+#: The radii at which result tables report accuracy.
+REPORT_RADII = (0.0, 0.01, 0.02, 0.05, 0.1)
+
+
 def default_thresholds() -> np.ndarray:
     """101 thresholds ``0, 0.001, ..., 0.1``."""
     return np.linspace(0.0, 0.1, 101)
@@ -172,3 +176,16 @@ def princeton_curve(pred: ArrayLike, target: ArrayLike,
         'mean_error': float(errors.mean()),
         'scale': normalisation_scale(geodesic, normalise),
     }
+
+
+def princeton_scores(pred: ArrayLike, target: ArrayLike,
+                     geodesic: Union[GeodesicDistances, ArrayLike],
+                     normalise: Union[str, float, None] = 'sqrt_area',
+                     radii=REPORT_RADII) -> Dict[str, float]:
+    r"""The numbers of a results table: ``'mean_error'`` and ``'acc_<r>'`` (the
+    fraction of labelled correspondences with error :math:`\le r`) for every
+    ``r`` in ``radii`` (default :data:`REPORT_RADII`; keys ``acc_0``,
+    ``acc_0.01``, ..., ``acc_0.1``).  Arguments as for :func:`princeton_curve`."""
+    errors = geodesic_errors(pred, target, geodesic, normalise)
+    return {'mean_error': float(errors.mean()),
+            **{f'acc_{r:g}': float(np.mean(errors <= r)) for r in radii}}
