@@ -12,9 +12,13 @@ turns of 0, 90, 180, 270 degrees estimate the turn from the torso, the last
 pass sees the shape turned to face like the template), and for the angles of
 ``--zoomout-yaw`` the maps of ``--zoomout-of`` refined by ZoomOut
 (``zoomout``, ``orient+zoomout``, the settings of
-``predict(refine="zoomout")``). Princeton
-protocol on the template (errors over sqrt(area); unlabelled vertices
-skipped). ``--weights`` scores another weights file.
+``predict(refine="zoomout")``); ``auto`` (and, when both are refined,
+``auto+zoomout``) is what ``predict(orient="auto")`` returns: of the two maps,
+the one that tears fewer edges (:func:`torch_acs.metrics.tear_fraction`:
+chosen without ground truth).
+Princeton protocol on the template (errors over sqrt(area); unlabelled
+vertices skipped); ``per_shape`` in the JSON holds every map's mean error and
+tear fraction. ``--weights`` scores another weights file.
 """
 from __future__ import annotations
 
@@ -27,7 +31,14 @@ import torch
 from torch_geometric.data import Data
 
 from benchmarks.report import script_command, write_json
-from benchmarks.resolution import _summary
+from torch_acs.metrics import princeton_scores, tear_fraction
+
+
+def least_torn(shape, template, given, turned):
+    """What ``predict(orient="auto")`` returns, from its two maps: ``turned``
+    if it tears fewer edges than ``given``, else ``given``."""
+    tears = [tear_fraction(shape.pos, shape.face, template.pos, m) for m in (given, turned)]
+    return turned if tears[1] < tears[0] else given
 
 
 def main(argv=None):
@@ -57,7 +68,7 @@ def main(argv=None):
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     ref_basis = model._reference_basis(None)
     start, end, step = ZOOMOUT_K
-    collected, seconds, yaw_found = {}, {}, {}
+    collected, seconds, yaw_found, per_shape = {}, {}, {}, []
     for shape in shapes:
         name = str(getattr(shape, "name", "?"))
         target = shape.y.long()
@@ -70,7 +81,8 @@ def main(argv=None):
             turned = model.oriented(mesh)
             oriented = model.scores(turned).argmax(dim=1)
             t2 = time.perf_counter()
-            preds = {"raw": raw, "orient": oriented}
+            preds = {"raw": raw, "orient": oriented,
+                     "auto": least_torn(shape, template, raw, oriented)}
             if yaw in args.zoomout_yaw:
                 if basis is None:  # intrinsic: the same for every turn
                     basis = laplacian_basis(shape.pos, shape.face, end, unit_area=True)
@@ -78,6 +90,13 @@ def main(argv=None):
                     key = "zoomout" if method == "raw" else "orient+zoomout"
                     preds[key] = torch.from_numpy(
                         zoomout(preds[method].numpy(), basis, ref_basis, start, end, step))
+                if {"zoomout", "orient+zoomout"} <= set(preds):
+                    preds["auto+zoomout"] = least_torn(shape, template, preds["zoomout"],
+                                                       preds["orient+zoomout"])
+            per_shape.append({"name": name, "yaw": yaw, "methods": {
+                k: {"mean_error": princeton_scores(v, target, geodesic)["mean_error"],
+                    "tear_fraction": tear_fraction(shape.pos, shape.face, template.pos, v)}
+                for k, v in preds.items()}})
             for method, pred in preds.items():
                 collected.setdefault(f"{yaw:g}", {}).setdefault(method, ([], []))
                 collected[f"{yaw:g}"][method][0].append(pred)
@@ -94,13 +113,14 @@ def main(argv=None):
                      "seconds_per_shape_median": {m: float(np.median(v))
                                                   for m, v in seconds[yaw].items()}}
         for method, (preds, targets) in methods.items():
-            rows[yaw][method] = _summary(torch.cat(preds), torch.cat(targets), geodesic)
+            rows[yaw][method] = princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
         print(f"yaw {yaw:>4}: " + "; ".join(
             f"{m} mean {rows[yaw][m]['mean_error']:.4f}, acc@0.05 "
             f"{100 * rows[yaw][m]['acc_0.05']:.2f} %" for m in methods))
     result = {"command": script_command(argv, "orientation"), "dataset": args.dataset,
               "shapes": [str(getattr(s, "name", "?")) for s in shapes],
-              "threads": args.threads, "model": repr(model), "rows": rows}
+              "threads": args.threads, "model": repr(model), "rows": rows,
+              "per_shape": per_shape}
     if args.out:
         write_json(args.out, result)
         print(f"wrote {args.out}")

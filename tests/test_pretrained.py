@@ -108,6 +108,35 @@ def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen):
     assert abs(math.remainder(back + math.pi, 2 * math.pi)) < math.radians(25), back
 
 
+def test_orient_auto_keeps_the_less_torn_map(model, unseen):
+    """orient='auto' returns whichever of the two maps (as given, turned to face
+    like the template) tears fewer edges: on the mesh turned backwards that is
+    the turned one, which scores like the plain map of the mesh as it was."""
+    import math
+
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.metrics import tear_fraction
+    from torch_acs.pretrained.model import rotate_about_y
+
+    mesh, truth = unseen
+    template = load_faust_mesh(0)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    turned = Data(pos=rotate_about_y(mesh.pos, math.pi), face=mesh.face)
+    plain, oriented = model.predict(turned), model.predict(turned, orient=True)
+    auto = model.predict(turned, orient="auto")
+    tears = [tear_fraction(turned.pos, turned.face, template.pos, m) for m in (plain, oriented)]
+    print(f"tear fractions: plain {tears[0]:.4f}, oriented {tears[1]:.4f}")
+    assert tears[1] < tears[0]
+    assert torch.equal(auto, oriented)
+    assert princeton_curve(auto, truth, geodesic)["mean_error"] < MEAN_ERROR_BOUND
+    # on the mesh as given both maps agree closely; auto returns one of them
+    given = model.predict(mesh, orient="auto")
+    assert torch.equal(given, model.predict(mesh)) or torch.equal(
+        given, model.predict(mesh, orient=True))
+    with pytest.raises(ValueError, match="orient must be"):
+        model.predict(mesh, orient="yes")
+
+
 def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
     mesh, _ = unseen
     path = tmp_path / "scan.off"

@@ -149,7 +149,8 @@ class CorrespondenceModel(torch.nn.Module):
         return out.cpu()
 
     def predict(self, mesh: MeshLike, refine: Optional[str] = None,
-                reference: Optional[MeshLike] = None, orient: bool = False) -> Tensor:
+                reference: Optional[MeshLike] = None,
+                orient: Union[bool, str] = False) -> Tensor:
         """The corresponding reference vertex (0-based) of every vertex of
         ``mesh``: LongTensor ``[N]``.
 
@@ -167,6 +168,12 @@ class CorrespondenceModel(torch.nn.Module):
         poses (see the README's facing-direction table). It needs the
         reference like ``refine`` does, in the FAUST frame (+y up).
 
+        ``orient="auto"`` computes both maps, of the mesh as given and of the
+        mesh so turned (each refined if ``refine`` is set), and returns the one
+        that tears fewer edges (:func:`torch_acs.metrics.tear_fraction` on the
+        reference; the map as given on a tie): no ground truth is involved.
+        Six passes (and two refinements).
+
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
         ``k`` = 20 → 80 in steps of 5): smoother, fewer far-off vertices,
@@ -177,17 +184,41 @@ class CorrespondenceModel(torch.nn.Module):
         """
         if refine not in (None, "zoomout"):
             raise ValueError(f"refine must be None or 'zoomout', got {refine!r}")
+        if orient not in (False, True, "auto"):
+            raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        if orient == "auto":
+            from torch_acs.metrics import tear_fraction
+
+            _, ref = self._reference(reference)
+            basis = None if refine is None else self._basis(shape)
+            candidates = [self._map(s, refine, reference, basis)
+                          for s in (shape, self.oriented(shape, reference))]
+            tears = [tear_fraction(shape.pos, shape.face, ref.pos, c) for c in candidates]
+            return candidates[1] if tears[1] < tears[0] else candidates[0]
         if orient:
             shape = self.oriented(shape, reference)
+        return self._map(shape, refine, reference)
+
+    @staticmethod
+    def _basis(shape: Data):
+        from torch_acs.refine import laplacian_basis
+
+        return laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
+                               ZOOMOUT_K[1], unit_area=True)
+
+    def _map(self, shape: Data, refine: Optional[str], reference: Optional[MeshLike],
+             basis=None) -> Tensor:
+        """The network's map of ``shape``, refined by ``refine`` (``basis``: the
+        shape's Laplace–Beltrami basis if already computed; it is intrinsic, so
+        a turned copy shares it)."""
+        pred = self.scores(shape).argmax(dim=1)
         if refine is None:
-            return self.scores(shape).argmax(dim=1)
-        from torch_acs.refine import laplacian_basis, zoomout
+            return pred
+        from torch_acs.refine import zoomout
 
         ref_basis = self._reference_basis(reference)
-        pred = self.scores(shape).argmax(dim=1)
-        basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
-                                ZOOMOUT_K[1], unit_area=True)
+        basis = self._basis(shape) if basis is None else basis
         start, end, step = ZOOMOUT_K
         return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
 
