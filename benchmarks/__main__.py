@@ -26,7 +26,7 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
     "table": ("benchmarks.results.table", "markdown table of result files"),
     "curves": ("benchmarks.results.curves", "plot Princeton curves of result files"),
     "seeds": ("benchmarks.results.seeds", "per-epoch mean over seeds of result files"),
-    "speed": ("benchmarks.speed", "timings: layer, epoch, albo, hparams, robustness, spline"),
+    "speed": ("benchmarks.speed", "timings: layer, epoch, albo, hparams, robustness, spline, shot, lambda_bound"),
 }
 
 

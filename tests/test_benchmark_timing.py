@@ -108,3 +108,31 @@ def test_resolution_benchmark_helpers():
     dist = np.linalg.norm(pos[labels.numpy()] - pos[nearest], axis=1)
     edge = np.linalg.norm(pos[face[:, 0]] - pos[face[:, 1]], axis=1).max()
     assert dist.max() <= edge + 1e-9
+
+
+def test_lambda_bound_benchmark_counts_products_and_compares_with_exact(tmp_path):
+    """``benchmarks speed lambda_bound`` on the smallest torus: the exact row
+    reproduces ``albo_operators``; each bound variant counts its products per
+    angle, and a bound below the exact ``lambda*`` is flagged."""
+    import numpy as np
+
+    from benchmarks.speed import lambda_bound
+    from benchmarks.speed.albo import jittered_torus
+    from torch_acs.geometry import albo_operators
+
+    res = lambda_bound.main(["--meshes", "torus", "--sizes", "7k", "--repeats", "1",
+                             "--slack", "1e-2", "--out", str(tmp_path / "b.json")])
+    row = res["rows"]["torus-7k"]
+    assert row["num_vertices"] == 7200 and (tmp_path / "b.json").exists()
+    assert set(row["variants"]) == {"exact", "warm_0.01", "cold_0.01"}
+    exact = row["variants"]["exact"]
+    assert exact["products_per_angle"] is None and exact["lambda_over_exact"] == [0.0] * 8
+    lam = albo_operators(*jittered_torus(0)).lambda_max
+    for name in ("warm_0.01", "cold_0.01"):
+        v = row["variants"][name]
+        assert len(v["products_per_angle"]) == 8 and min(v["products_per_angle"]) >= 1
+        over = np.asarray(v["lambda_over_exact"])
+        assert np.abs(over).max() < 0.05 and np.abs(over).max() > 0  # a bound, not the value
+        assert v["bound_failed"] == bool((over < 0).any())
+    # the exact path is untouched by the variants' patching
+    np.testing.assert_array_equal(albo_operators(*jittered_torus(0)).lambda_max, lam)

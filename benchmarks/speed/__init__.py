@@ -6,7 +6,8 @@
 * ``hparams`` -- layer cost against H, K and width;
 * ``robustness`` -- ALBO pre-processing of large and damaged meshes;
 * ``spline`` -- SplineConv: the plain-torch layer against torch-spline-conv's kernels;
-* ``shot`` -- SHOT descriptors per mesh, against the 0.5 s target.
+* ``shot`` -- SHOT descriptors per mesh, against the 0.5 s target;
+* ``lambda_bound`` -- the exact ``lambda*`` iteration against a residual bound.
 
 Every competitor is timed in the same process and run; medians (machines here are noisy).
 """
@@ -16,7 +17,8 @@ import importlib
 import sys
 from typing import Optional, Sequence
 
-BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline", "shot")
+BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline", "shot",
+              "lambda_bound")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

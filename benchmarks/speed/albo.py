@@ -202,6 +202,17 @@ def jittered_torus(level: int, seed: int = 0):
     return pos, face
 
 
+def benchmark_mesh(mesh: str, size: str, faust=None):
+    """``(pos, face)`` of benchmark mesh ``mesh`` (``'faust'`` or ``'torus'``) at
+    ``size`` (a key of :data:`SIZES`); ``faust``: tr_reg_000's ``(pos, face)``."""
+    if mesh == "torus":
+        return jittered_torus(SIZES[size])
+    pos, face = faust[0].astype(np.float64), faust[1].astype(np.int64)
+    for _ in range(SIZES[size]):
+        pos, face = subdivide(pos, face)
+    return pos, face
+
+
 # --------------------------------------------------------------------------
 # The previous version of ours, from git
 # --------------------------------------------------------------------------
@@ -365,12 +376,7 @@ def main(argv=None):
     keys = []
     for mesh in args.meshes:
         for size in args.sizes:
-            if mesh == "faust":
-                pos, face = base_pos.astype(np.float64), base_face.astype(np.int64)
-                for _ in range(SIZES[size]):
-                    pos, face = subdivide(pos, face)
-            else:
-                pos, face = jittered_torus(SIZES[size])
+            pos, face = benchmark_mesh(mesh, size, (base_pos, base_face))
             # FAUST keeps its old keys ("7k", ...); other meshes are "<mesh>-<size>".
             key = size if mesh == "faust" else f"{mesh}-{size}"
             keys.append(key)
