@@ -13,9 +13,9 @@ pass sees the shape turned to face like the template), and for the angles of
 ``--zoomout-yaw`` the maps of ``--zoomout-of`` refined by ZoomOut
 (``zoomout``, ``orient+zoomout``, the settings of
 ``predict(refine="zoomout")``); ``auto`` (and, when both are refined,
-``auto+zoomout``) is what ``predict(orient="auto")`` returns: of the two maps,
-the one that tears fewer edges (:func:`torch_acs.metrics.tear_fraction`:
-chosen without ground truth).
+``auto+zoomout``) is what ``predict(orient="auto")`` returns: of the network's
+two maps the one that tears fewer edges (:func:`torch_acs.metrics.tear_fraction`:
+chosen without ground truth), refined or not.
 Princeton protocol on the template (errors over sqrt(area); unlabelled
 vertices skipped); ``per_shape`` in the JSON holds every map's mean error and
 tear fraction. ``--weights`` scores another weights file.
@@ -34,11 +34,11 @@ from benchmarks.report import script_command, write_json
 from torch_acs.metrics import princeton_scores, tear_fraction
 
 
-def least_torn(shape, template, given, turned):
-    """What ``predict(orient="auto")`` returns, from its two maps: ``turned``
-    if it tears fewer edges than ``given``, else ``given``."""
+def turned_is_less_torn(shape, template, given, turned) -> bool:
+    """The choice of ``predict(orient="auto")`` between the network's two maps:
+    whether ``turned`` tears fewer edges than ``given``."""
     tears = [tear_fraction(shape.pos, shape.face, template.pos, m) for m in (given, turned)]
-    return turned if tears[1] < tears[0] else given
+    return tears[1] < tears[0]
 
 
 def main(argv=None):
@@ -81,8 +81,8 @@ def main(argv=None):
             turned = model.oriented(mesh)
             oriented = model.scores(turned).argmax(dim=1)
             t2 = time.perf_counter()
-            preds = {"raw": raw, "orient": oriented,
-                     "auto": least_torn(shape, template, raw, oriented)}
+            turn = turned_is_less_torn(shape, template, raw, oriented)
+            preds = {"raw": raw, "orient": oriented, "auto": oriented if turn else raw}
             if yaw in args.zoomout_yaw:
                 if basis is None:  # intrinsic: the same for every turn
                     basis = laplacian_basis(shape.pos, shape.face, end, unit_area=True)
@@ -91,8 +91,7 @@ def main(argv=None):
                     preds[key] = torch.from_numpy(
                         zoomout(preds[method].numpy(), basis, ref_basis, start, end, step))
                 if {"zoomout", "orient+zoomout"} <= set(preds):
-                    preds["auto+zoomout"] = least_torn(shape, template, preds["zoomout"],
-                                                       preds["orient+zoomout"])
+                    preds["auto+zoomout"] = preds["orient+zoomout" if turn else "zoomout"]
             per_shape.append({"name": name, "yaw": yaw, "methods": {
                 k: {"mean_error": princeton_scores(v, target, geodesic)["mean_error"],
                     "tear_fraction": tear_fraction(shape.pos, shape.face, template.pos, v)}

@@ -168,11 +168,13 @@ class CorrespondenceModel(torch.nn.Module):
         poses (see the README's facing-direction table). It needs the
         reference like ``refine`` does, in the FAUST frame (+y up).
 
-        ``orient="auto"`` computes both maps, of the mesh as given and of the
-        mesh so turned (each refined if ``refine`` is set), and returns the one
-        that tears fewer edges (:func:`torch_acs.metrics.tear_fraction` on the
-        reference; the map as given on a tie): no ground truth is involved.
-        Six passes (and two refinements).
+        ``orient="auto"`` computes the network's maps of the mesh as given and
+        of the mesh so turned, keeps the one that tears fewer edges
+        (:func:`torch_acs.metrics.tear_fraction` on the reference; the map as
+        given on a tie; no ground truth involved) and refines that one if
+        ``refine`` is set: six passes. The choice is made on the network's maps
+        because refined maps are smooth by construction, and a smooth map can
+        still be a mirror image of the right one.
 
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
@@ -191,34 +193,22 @@ class CorrespondenceModel(torch.nn.Module):
             from torch_acs.metrics import tear_fraction
 
             _, ref = self._reference(reference)
-            basis = None if refine is None else self._basis(shape)
-            candidates = [self._map(s, refine, reference, basis)
-                          for s in (shape, self.oriented(shape, reference))]
-            tears = [tear_fraction(shape.pos, shape.face, ref.pos, c) for c in candidates]
-            return candidates[1] if tears[1] < tears[0] else candidates[0]
-        if orient:
-            shape = self.oriented(shape, reference)
-        return self._map(shape, refine, reference)
-
-    @staticmethod
-    def _basis(shape: Data):
-        from torch_acs.refine import laplacian_basis
-
-        return laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
-                               ZOOMOUT_K[1], unit_area=True)
-
-    def _map(self, shape: Data, refine: Optional[str], reference: Optional[MeshLike],
-             basis=None) -> Tensor:
-        """The network's map of ``shape``, refined by ``refine`` (``basis``: the
-        shape's Laplace–Beltrami basis if already computed; it is intrinsic, so
-        a turned copy shares it)."""
-        pred = self.scores(shape).argmax(dim=1)
+            candidates = (shape, self.oriented(shape, reference))
+            maps = [self.scores(c).argmax(dim=1) for c in candidates]
+            tears = [tear_fraction(shape.pos, shape.face, ref.pos, m) for m in maps]
+            chosen = 1 if tears[1] < tears[0] else 0
+            shape, pred = candidates[chosen], maps[chosen]
+        else:
+            if orient:
+                shape = self.oriented(shape, reference)
+            pred = self.scores(shape).argmax(dim=1)
         if refine is None:
             return pred
-        from torch_acs.refine import zoomout
+        from torch_acs.refine import laplacian_basis, zoomout
 
         ref_basis = self._reference_basis(reference)
-        basis = self._basis(shape) if basis is None else basis
+        basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
+                                ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
         return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
 
