@@ -12,9 +12,10 @@ __all__ = ["write_json", "script_command"]
 
 def script_command(argv: Optional[Sequence[str]] = None, name: Optional[str] = None) -> str:
     """``python -m benchmarks <name> <arguments>`` of this invocation (``argv`` as
-    passed to ``main``; ``name`` defaults to the subcommand being run)."""
+    passed to ``main``, ``None`` for this process's command line; ``name``, e.g.
+    ``"speed layer"``, defaults to the subcommand being run)."""
     name = name or _current_command()
-    return " ".join(["python -m benchmarks", name] + list(argv if argv else sys.argv[2:]))
+    return " ".join(["python -m benchmarks", name] + list(sys.argv[2:] if argv is None else argv))
 
 
 def _current_command() -> str:

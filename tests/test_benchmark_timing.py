@@ -136,3 +136,15 @@ def test_lambda_bound_benchmark_counts_products_and_compares_with_exact(tmp_path
         assert v["bound_failed"] == bool((over < 0).any())
     # the exact path is untouched by the variants' patching
     np.testing.assert_array_equal(albo_operators(*jittered_torus(0)).lambda_max, lam)
+
+
+def test_script_command_names_the_subcommand_and_its_options(monkeypatch):
+    from benchmarks.report import script_command
+
+    monkeypatch.setattr("sys.argv", ["benchmarks/__main__.py", "speed", "shot"])
+    # from the dispatcher: no options must not repeat the subcommand
+    assert script_command([], "speed shot") == "python -m benchmarks speed shot"
+    assert (script_command(["--reps", "5"], "speed layer")
+            == "python -m benchmarks speed layer --reps 5")
+    # no argv: this process's command line
+    assert script_command() == "python -m benchmarks speed shot"

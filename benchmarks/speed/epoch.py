@@ -149,7 +149,7 @@ def main(argv=None):
                    "python": platform.python_version(), "cpu": cpu_model(),
                    "load_average_before": load_before,
                    "load_average_after": load_after,
-                   "command": script_command(argv)},
+                   "command": script_command(argv, "speed epoch")},
         "median_step_s": med,
         "epoch_s_extrapolated": {k: v * args.shapes_per_epoch for k, v in med.items()},
         "step_samples_s": times,

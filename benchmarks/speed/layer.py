@@ -501,7 +501,7 @@ def main(argv=None):
                    "cpu": cpu_model(),
                    "cuda_device": (torch.cuda.get_device_name() if args.device == "cuda" else None),
                    "load_average_before": load_before, "load_average_after": load_after,
-                   "command": script_command(argv)},
+                   "command": script_command(argv, "speed layer")},
         "median_ms": {m: {ph: v * 1e3 for ph, v in d.items()} for m, d in med.items()},
         "samples_ms": {m: {ph: [x * 1e3 for x in v] for ph, v in d.items()} for m, d in samples.items()},
         "saved_for_backward_bytes": saved,

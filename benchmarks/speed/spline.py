@@ -113,7 +113,7 @@ def main(argv=None):
         print(f"{k:<15} {v:8.3f} s")
     for k, v in ratios.items():
         print(f"{k:<30} {v:8.3f}")
-    result = {"command": script_command(argv), "mesh": args.mesh, "num_nodes": n,
+    result = {"command": script_command(argv, "speed spline"), "mesh": args.mesh, "num_nodes": n,
               "num_edges": int(edge_index.size(1)), "channels": c,
               "threads": torch.get_num_threads(), "torch": torch.__version__,
               "torch_spline_conv": getattr(tsc, "__version__", "?"),
