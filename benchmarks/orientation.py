@@ -34,13 +34,6 @@ from benchmarks.report import script_command, write_json
 from torch_acs.metrics import princeton_scores, tear_fraction
 
 
-def turned_is_less_torn(shape, template, given, turned) -> bool:
-    """The choice of ``predict(orient="auto")`` between the network's two maps:
-    whether ``turned`` tears fewer edges than ``given``."""
-    tears = [tear_fraction(shape.pos, shape.face, template.pos, m) for m in (given, turned)]
-    return tears[1] < tears[0]
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--dataset", default="faust_r")
@@ -57,7 +50,7 @@ def main(argv=None):
     from torch_acs.experiment import RunConfig, get_dataset
     from torch_acs.metrics import GeodesicDistances
     from torch_acs.pretrained import faust_correspondence, load_weights
-    from torch_acs.pretrained.model import ZOOMOUT_K, rotate_about_y
+    from torch_acs.pretrained.model import ZOOMOUT_K, rotate_about_y, turned_is_less_torn
     from torch_acs.refine import laplacian_basis, zoomout
 
     model = faust_correspondence() if args.weights is None else load_weights(args.weights)
@@ -81,7 +74,7 @@ def main(argv=None):
             turned = model.oriented(mesh)
             oriented = model.scores(turned).argmax(dim=1)
             t2 = time.perf_counter()
-            turn = turned_is_less_torn(shape, template, raw, oriented)
+            turn = turned_is_less_torn(shape, template.pos, raw, oriented)
             preds = {"raw": raw, "orient": oriented, "auto": oriented if turn else raw}
             if yaw in args.zoomout_yaw:
                 if basis is None:  # intrinsic: the same for every turn

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import nullcontext
 from unittest import mock
 
 import numpy as np
@@ -70,13 +71,11 @@ class _Counting:
 def run_variant(pos, face, variant):
     """``(ALBO, cpu_s, products per angle)`` for ``variant``: ``'exact'`` or
     ``(start, slack)``."""
-    products = []
-    if variant == "exact":
-        t0 = time.process_time()
-        out = albo_module.albo_operators(pos, face)
-        return out, time.process_time() - t0, None
-    start, slack = variant
-    with mock.patch.object(albo_module, "_top_eigenpair", bound_eigenpair(slack, start, products)):
+    exact = variant == "exact"
+    products = None if exact else []
+    patch = nullcontext() if exact else mock.patch.object(
+        albo_module, "_top_eigenpair", bound_eigenpair(variant[1], variant[0], products))
+    with patch:
         t0 = time.process_time()
         out = albo_module.albo_operators(pos, face)
         cpu = time.process_time() - t0

@@ -25,11 +25,10 @@ from typing import Union
 import numpy as np
 import torch
 
+from torch_acs.geometry.mesh import mesh_edges
+from torch_acs.metrics.geodesic import _as_numpy, _faces_rows
+
 ArrayLike = Union[np.ndarray, torch.Tensor]
-
-
-def _numpy(x: ArrayLike) -> np.ndarray:
-    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
 def tear_fraction(pos: ArrayLike, face: ArrayLike, ref_pos: ArrayLike, pred: ArrayLike,
@@ -43,11 +42,9 @@ def tear_fraction(pos: ArrayLike, face: ArrayLike, ref_pos: ArrayLike, pred: Arr
     0), every edge that does not counts as torn.  Raises :class:`ValueError` for a map of the wrong length, indices
     outside the reference, or a mesh without edges.
     """
-    pos, ref_pos = _numpy(pos).astype(np.float64), _numpy(ref_pos).astype(np.float64)
-    face, pred = _numpy(face).astype(np.int64), _numpy(pred).astype(np.int64).ravel()
-    if face.ndim == 2 and face.shape[0] == 3 and face.shape[1] != 3:
-        face = face.T
-    if face.ndim != 2 or face.shape[1] != 3 or len(face) == 0:
+    pos, ref_pos = _as_numpy(pos, np.float64), _as_numpy(ref_pos, np.float64)
+    face, pred = _faces_rows(face), _as_numpy(pred, np.int64).ravel()
+    if len(face) == 0:
         raise ValueError(f"face must be a non-empty [F, 3] array, got shape {face.shape}")
     if len(pred) != len(pos):
         raise ValueError(f"the map has {len(pred)} entries for {len(pos)} vertices")
@@ -55,8 +52,7 @@ def tear_fraction(pos: ArrayLike, face: ArrayLike, ref_pos: ArrayLike, pred: Arr
         raise ValueError(f"the map points outside the reference's {len(ref_pos)} vertices")
     if not factor > 0:
         raise ValueError(f"factor must be positive, got {factor}")
-    edges = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    edges = mesh_edges(face, len(pos))[0]
     length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
     edges, length = edges[length > 0], length[length > 0]
     if len(edges) == 0:

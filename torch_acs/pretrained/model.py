@@ -70,6 +70,17 @@ def torso_residual(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor,
     return float(((scale * X - Y) ** 2).sum(1).mean().sqrt() / (Y ** 2).sum(1).mean().sqrt())
 
 
+def turned_is_less_torn(mesh: Data, ref_pos: Tensor, given: Tensor, turned: Tensor) -> bool:
+    """The choice of ``predict(orient="auto")`` between two maps of ``mesh`` to the
+    reference (positions ``ref_pos``): whether ``turned`` (the map of the mesh
+    turned by :meth:`CorrespondenceModel.oriented`) tears fewer edges than
+    ``given`` (:func:`torch_acs.metrics.tear_fraction`; on a tie, ``given``)."""
+    from torch_acs.metrics import tear_fraction
+
+    tears = [tear_fraction(mesh.pos, mesh.face, ref_pos, m) for m in (given, turned)]
+    return tears[1] < tears[0]
+
+
 def rotate_about_y(pos: Tensor, angle: float) -> Tensor:
     """``pos [N, 3]`` turned by ``angle`` (radians, the convention of
     :func:`yaw_to_reference`) about the vertical line through its centroid."""
@@ -190,13 +201,10 @@ class CorrespondenceModel(torch.nn.Module):
             raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
         if orient == "auto":
-            from torch_acs.metrics import tear_fraction
-
             _, ref = self._reference(reference)
             candidates = (shape, self.oriented(shape, reference))
             maps = [self.scores(c).argmax(dim=1) for c in candidates]
-            tears = [tear_fraction(shape.pos, shape.face, ref.pos, m) for m in maps]
-            chosen = 1 if tears[1] < tears[0] else 0
+            chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
             if orient:
