@@ -1,6 +1,7 @@
 """Export a finished run as bundled weights for :mod:`torch_acs.pretrained`.
 
     python -m benchmarks export runs/r3a_best --out torch_acs/pretrained/weights/faust_correspondence.pt
+    python -m benchmarks export runs/acscnn_paper_s0 --out torch_acs/pretrained/weights/faust_acscnn_paper.pt --fixed-connectivity ../shared/data/MPI-FAUST/training/registrations/tr_reg_000.ply
 
 Writes the network's weights with the run's configuration and, as ``info``,
 its training command, epochs, wall time, machine and the test accuracies of
@@ -22,6 +23,10 @@ def main(argv=None) -> int:
     p.add_argument("run", help="run folder with checkpoint.pt and a complete result.json")
     p.add_argument("--out", required=True, help="weights file to write")
     p.add_argument("--trained-on", default=None, help="description (default: the dataset)")
+    p.add_argument("--fixed-connectivity", metavar="MESH", default=None,
+                   help="the network is valid only on this mesh file's triangulation (a "
+                        "constant-input model of the FAUST registrations): record its "
+                        "connectivity_signature, so that predict refuses other meshes")
     args = p.parse_args(argv)
     run = Path(args.run)
     result = json.loads((run / "result.json").read_text())
@@ -42,6 +47,15 @@ def main(argv=None) -> int:
             "test_dataset": result["data"].get("test", {}).get("name", result["dataset"]),
             "test_accuracy": {f"r={r:g}": v for r, v in at.items()},
             "test_mean_error": curve.get("mean_error")}
+    if args.fixed_connectivity:
+        from torch_acs.io import read_mesh
+        from torch_acs.pretrained import connectivity_signature
+
+        mesh = read_mesh(args.fixed_connectivity)
+        if mesh.num_nodes != num_classes:
+            raise SystemExit(f"{args.fixed_connectivity} has {mesh.num_nodes} vertices, the "
+                             f"network predicts {num_classes} classes")
+        info["connectivity"] = connectivity_signature(mesh.face, mesh.num_nodes)
     export_weights(args.out, net, cfg.to_dict(), info)
     size = Path(args.out).stat().st_size
     print(f"{args.out}: {size / 2 ** 20:.1f} MiB, {sum(v.numel() for v in net.state_dict().values()):,} "

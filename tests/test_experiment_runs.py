@@ -243,6 +243,81 @@ def test_resume_guards(reference_run, tmp_path):
     assert again["complete"] and again["epochs"] == 1
 
 
+def test_init_weights_starts_from_exported_weights(reference_run, tmp_path):
+    """export a finished run, then --init-weights: zero epochs from those weights
+    predict what the run predicted; a run of another architecture is refused."""
+    from benchmarks import export
+
+    full, _ = reference_run
+    weights = tmp_path / "w.pt"
+    assert export.main([str(full), "--out", str(weights)]) == 0
+    scored = _run(tmp_path, "scored", "--init-weights", str(weights), "--seed", "7", epochs=0)
+    assert scored["complete"]
+    a, b = np.load(full / "predictions.npz"), np.load(tmp_path / "scored" / "predictions.npz")
+    assert np.array_equal(a["pred"], b["pred"])
+    assert "network weights from" in (tmp_path / "scored" / "train.log").read_text()
+    # fine-tuning one epoch moves away from the exported weights
+    tuned = _run(tmp_path, "tuned", "--init-weights", str(weights), epochs=1)
+    stored = torch.load(weights, weights_only=True)["state_dict"]
+    moved = _checkpoint(tmp_path / "tuned")["model"]
+    assert any(not torch.equal(stored[k], moved[k]) for k in stored) and tuned["complete"]
+    with pytest.raises(SystemExit, match="hidden: 8 in the file, 4 here"):
+        _run(tmp_path, "other", "--init-weights", str(weights), "--hidden", "4", epochs=0)
+    with pytest.raises(SystemExit, match="not a torch_acs-pretrained"):
+        _run(tmp_path, "bad", "--init-weights", str(full / "checkpoint.pt"), epochs=0)
+
+
+def test_export_fixed_connectivity_refuses_other_meshes(reference_run, tmp_path):
+    """--fixed-connectivity MESH: predict accepts that triangulation in any vertex
+    order and refuses a mesh of other connectivity with a clear error."""
+    from benchmarks import export
+    from torch_acs.datasets.synthetic import SyntheticCorrespondence
+    from torch_acs.pretrained import connectivity_signature, load_weights
+
+    full, _ = reference_run
+    shape = SyntheticCorrespondence(split="test", num_train=3, num_test=2, num_vertices=240)[0]
+    path = tmp_path / "reference.off"
+    lines = ["OFF", f"{shape.num_nodes} {shape.face.size(1)} 0"]
+    lines += [" ".join(f"{c:.9g}" for c in p) for p in shape.pos.tolist()]
+    lines += ["3 " + " ".join(map(str, f)) for f in shape.face.T.tolist()]
+    path.write_text("\n".join(lines) + "\n")
+    weights = tmp_path / "w.pt"
+    assert export.main([str(full), "--out", str(weights), "--fixed-connectivity", str(path)]) == 0
+    model = load_weights(weights)
+    assert model.info["connectivity"] == connectivity_signature(shape.face, shape.num_nodes)
+    assert model.info["connectivity"]["vertices"] == 240
+    pred = model.predict(shape)
+    perm = torch.randperm(shape.num_nodes, generator=torch.Generator().manual_seed(0))
+    inverse = torch.argsort(perm)
+    shuffled = type(shape)(pos=shape.pos[perm], face=inverse[shape.face])
+    assert connectivity_signature(shuffled.face, 240) == model.info["connectivity"]
+    assert (model.predict(shuffled) == pred[perm]).float().mean() > 0.99
+    flipped = type(shape)(pos=shape.pos, face=shape.face.clone())
+    _flip_one_edge(flipped.face)
+    with pytest.raises(ValueError, match="trained on one triangulation"):
+        model.predict(flipped)
+
+
+def _flip_one_edge(face):
+    """Flip the edge shared by the first two faces that share one (in place):
+    same vertices and face count, two valences change."""
+    tri = face.T.tolist()
+    seen = {}
+    for i, t in enumerate(tri):
+        for k in range(3):
+            e = tuple(sorted((t[k], t[(k + 1) % 3])))
+            if e in seen:
+                j = seen[e]
+                a, b = e
+                c = next(v for v in tri[i] if v not in e)
+                d = next(v for v in tri[j] if v not in e)
+                face[:, i] = torch.tensor([a, d, c])
+                face[:, j] = torch.tensor([b, c, d])
+                return
+            seen[e] = i
+    raise AssertionError("no interior edge")
+
+
 def test_sigkill_then_resume(tmp_path):
     """A real `kill -9` of the CLI at an arbitrary point, then --resume."""
     common = ["--model", "gcn", "--seed", "5", "--lr-decay-epoch", "0",

@@ -72,6 +72,9 @@ class RunConfig:
     lr_gamma: float = _f(0.1, "learning-rate factor of the decay")
     weight_decay: float = _f(0.0, "Adam weight decay")
     seed: int = _f(0, "seed of initialisation, shuffling and dropout")
+    init_weights: Optional[str] = _f(None, "start from the network weights of a file written by "
+                                           "'python -m benchmarks export' (fine-tuning: same "
+                                           "model, architecture, input and number of classes)")
     # data
     root: Optional[str] = _f(None, "dataset location (default: the dataset's own, e.g. "
                                    "$TORCH_ACS_FAUST)", resume="free")

@@ -81,6 +81,37 @@ def build_run_model(cfg: RunConfig, num_classes: int) -> torch.nn.Module:
     return build_model(cfg.model, num_classes, input_channels(cfg.input), **cfg.model_options())
 
 
+#: Configuration fields that must agree between a run and the weights it starts from.
+INIT_MATCH = ("model", "input", "hidden", "layers", "head_hidden", "K", "num_angles",
+              "kernel_size", "heads")
+
+
+def load_initial_weights(model: torch.nn.Module, cfg: RunConfig, num_classes: int,
+                         log=None) -> None:
+    """Load the network weights of ``cfg.init_weights`` (a file of
+    :func:`torch_acs.pretrained.export_weights`) into ``model``; :class:`RunError`
+    naming the difference when the file's model, architecture, input or number
+    of classes is not the run's."""
+    from torch_acs.pretrained.model import read_weights_file
+
+    try:
+        stored = read_weights_file(cfg.init_weights)
+    except (OSError, ValueError) as error:
+        raise RunError(f"--init-weights: {error}") from error
+    theirs = RunConfig.from_dict(stored["config"]).resolved()
+    differ = [f"{k}: {getattr(theirs, k)!r} in the file, {getattr(cfg, k)!r} here"
+              for k in INIT_MATCH if getattr(theirs, k) != getattr(cfg, k)]
+    classes = int(stored["info"]["num_classes"])
+    if classes != num_classes:
+        differ.append(f"classes: {classes} in the file, {num_classes} here")
+    if differ:
+        raise RunError(f"--init-weights {cfg.init_weights} does not fit this run (" +
+                       "; ".join(differ) + ")")
+    model.load_state_dict(stored["state_dict"])
+    if log is not None:
+        log(f"network weights from {cfg.init_weights}")
+
+
 def _milestones(cfg: RunConfig) -> List[int]:
     # MultiStepLR milestones count completed epochs: epoch e (1-based) runs
     # after e - 1 scheduler steps, so decaying from epoch D needs milestone D - 1.
@@ -233,6 +264,8 @@ def _train(requested: RunConfig, resume: bool, overwrite: bool,
 
     seed_everything(cfg.seed)
     model = build_run_model(cfg, data.num_classes).to(device)
+    if cfg.init_weights and checkpoint is None:
+        load_initial_weights(model, cfg, data.num_classes, log)
     opt, sched = make_optimiser(cfg, model)
     num_params = sum(p.numel() for p in model.parameters())
     history: List[Dict[str, Any]] = []

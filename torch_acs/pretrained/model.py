@@ -12,8 +12,8 @@ from torch_geometric.data import Data
 
 from torch_acs.utils.files import atomic_save
 
-__all__ = ["CorrespondenceModel", "faust_correspondence", "load_weights", "export_weights",
-           "WEIGHTS_FORMAT"]
+__all__ = ["CorrespondenceModel", "faust_correspondence", "faust_acscnn_paper", "load_weights",
+           "export_weights", "read_weights_file", "connectivity_signature", "WEIGHTS_FORMAT"]
 
 WEIGHTS_FORMAT = "torch_acs-pretrained/1"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -92,6 +92,23 @@ def rotate_about_y(pos: Tensor, angle: float) -> Tensor:
     return ((pos.double() - centre) @ rot.T + centre).to(pos.dtype)
 
 
+def connectivity_signature(face: Tensor, num_nodes: int) -> Dict[str, Any]:
+    """A summary of a triangulation that no vertex order changes: the numbers of
+    vertices and faces and how many vertices have each valence (``face [3, F]``).
+    A network trained on one fixed triangulation (the FAUST registrations with the
+    paper's constant input) records its template's, and :meth:`CorrespondenceModel.prepare`
+    refuses meshes whose summary differs."""
+    import numpy as np
+
+    from torch_acs.geometry import mesh_edges
+
+    edges, _, _ = mesh_edges(face.detach().cpu().numpy().T, num_nodes)
+    valence = np.bincount(edges.ravel(), minlength=num_nodes)
+    counts = np.bincount(valence)
+    return {"vertices": int(num_nodes), "faces": int(face.size(1)),
+            "valence_counts": {str(v): int(c) for v, c in enumerate(counts) if c}}
+
+
 def _read(path: MeshLike) -> Data:
     from torch_acs.io import read_mesh
 
@@ -138,6 +155,17 @@ class CorrespondenceModel(torch.nn.Module):
         if getattr(mesh, "pos", None) is None or getattr(mesh, "face", None) is None:
             raise ValueError("predict needs a triangle mesh: data.pos [N, 3] and data.face "
                              "[3, F]")
+        required = self.info.get("connectivity")
+        if required is not None:
+            found = connectivity_signature(mesh.face, mesh.pos.size(0))
+            if found != required:
+                raise ValueError(
+                    f"this network was trained on one triangulation ({self.info.get('trained_on')}) "
+                    f"and is valid only on meshes with it, in any vertex order: "
+                    f"{required['vertices']} vertices, {required['faces']} faces, valences "
+                    f"{required['valence_counts']}; this mesh has {found['vertices']} vertices, "
+                    f"{found['faces']} faces, valences {found['valence_counts']}. For meshes of "
+                    f"any connectivity use torch_acs.pretrained.faust_correspondence()")
         data = Data(pos=mesh.pos.detach().to(torch.float32).cpu(), face=mesh.face.detach().cpu())
         data = self.pre_transform(data)
         return with_input(data, self.config.input)
@@ -300,13 +328,20 @@ def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: 
                  "state_dict": state}, Path(path))
 
 
+def read_weights_file(path: Union[str, os.PathLike], map_location: str = "cpu") -> Dict[str, Any]:
+    """The stored dict (``config``, ``info``, ``state_dict``) of a file written by
+    :func:`export_weights`; :class:`ValueError` for any other file."""
+    stored = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(stored, dict) or stored.get("format") != WEIGHTS_FORMAT:
+        raise ValueError(f"{path} is not a {WEIGHTS_FORMAT} file")
+    return stored
+
+
 def load_weights(path: Union[str, os.PathLike], map_location: str = "cpu") -> CorrespondenceModel:
     """A :class:`CorrespondenceModel` from a file written by :func:`export_weights`."""
     from torch_acs.experiment import RunConfig, build_run_model
 
-    stored = torch.load(path, map_location=map_location, weights_only=True)
-    if not isinstance(stored, dict) or stored.get("format") != WEIGHTS_FORMAT:
-        raise ValueError(f"{path} is not a {WEIGHTS_FORMAT} file")
+    stored = read_weights_file(path, map_location)
     cfg = RunConfig.from_dict(stored["config"])
     num_classes = int(stored["info"]["num_classes"])
     net = build_run_model(cfg, num_classes)
@@ -329,7 +364,32 @@ def faust_correspondence(map_location: str = "cpu") -> CorrespondenceModel:
     on meshes it never saw: ``model.info`` and the README ("Meshes of other
     resolution and connectivity").
     """
-    path = WEIGHTS_DIR / "faust_correspondence.pt"
+    return _bundled("faust_correspondence.pt", map_location)
+
+
+def faust_acscnn_paper(map_location: str = "cpu") -> CorrespondenceModel:
+    """The paper's FAUST model: the released ACSCNN architecture (6 ACSChebConv
+    layers, K = 16, H = 8 angles, width 64, head 256) trained with the paper's
+    constant input on the 80 FAUST training registrations, 30 epochs (Adam
+    1e-3, x0.1 from epoch 26: a schedule that fits 2.5 hours on two CPU
+    cores).  For scoring on the FAUST registrations and for fine-tuning
+    (``model.net``, or ``python -m benchmarks train --init-weights`` with
+    ``WEIGHTS_DIR / "faust_acscnn_paper.pt"``).
+
+    With a constant input the network sees the operators only, and those of a
+    degree-normalised ALBO encode the triangulation: the model is valid on
+    meshes with the FAUST registrations' triangulation (any vertex order, any
+    pose) and nowhere else; :meth:`~CorrespondenceModel.predict` raises
+    :class:`ValueError` for a mesh of other connectivity (use
+    :func:`faust_correspondence` there).  Its measured accuracy on the 20 FAUST
+    test registrations: ``model.info["test_accuracy"]`` and the README ("The
+    full ACSCNN").
+    """
+    return _bundled("faust_acscnn_paper.pt", map_location)
+
+
+def _bundled(name: str, map_location: str) -> CorrespondenceModel:
+    path = WEIGHTS_DIR / name
     if not path.exists():
         raise FileNotFoundError(f"the bundled weights are missing ({path}); reinstall torch_acs")
     return load_weights(path, map_location)
