@@ -7,6 +7,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 FAUST_ROOT = Path(os.environ.get("TORCH_ACS_FAUST", REPO.parent / "shared" / "data" / "MPI-FAUST"))
 FAUST_REG = FAUST_ROOT / "training" / "registrations"
+#: Mark of test modules that need the FAUST registrations.
+requires_faust = pytest.mark.skipif(not (FAUST_REG / "tr_reg_000.ply").exists(),
+                                    reason="FAUST not available")
 
 
 def faust_mesh(i: int):
@@ -16,6 +19,18 @@ def faust_mesh(i: int):
     if not path.exists():
         pytest.skip(f"FAUST not found at {FAUST_ROOT} (set TORCH_ACS_FAUST)")
     return read_ply(path)
+
+
+def write_off(path, pos, face):
+    """Write an OFF file: ``pos [N, 3]`` and ``face [F, 3]`` (arrays, tensors or
+    lists), coordinates written so that they read back exactly; makes the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pos, face = np.asarray(pos, dtype=np.float64).reshape(-1, 3), np.asarray(face).reshape(-1, 3)
+    lines = ["OFF", f"{len(pos)} {len(face)} 0"]
+    lines += [" ".join(repr(float(c)) for c in p) for p in pos]
+    lines += [f"3 {a} {b} {c}" for a, b, c in face.tolist()]
+    path.write_text("\n".join(lines) + "\n")
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,6 @@
 import pytest
 
+from conftest import write_off
 from benchmarks.timing import cpu_model, rotated, timed
 
 
@@ -32,9 +33,7 @@ def test_spline_speed_benchmark_compares_equal_layers(tmp_path):
 
     pos, face = icosphere(2)
     path = tmp_path / "sphere.off"
-    path.write_text("\n".join(["OFF", f"{len(pos)} {len(face)} 0"]
-                              + [" ".join(map(str, p)) for p in pos]
-                              + ["3 " + " ".join(map(str, f)) for f in face]) + "\n")
+    write_off(path, pos, face)
     res = spline.main(["--mesh", str(path), "--channels", "8", "--reps", "1",
                        "--out", str(tmp_path / "s.json")])
     assert res["num_nodes"] == len(pos)
@@ -54,9 +53,7 @@ def test_shot_speed_benchmark_rows(tmp_path):
 
     pos, face = icosphere(3)
     path = tmp_path / "sphere.off"
-    path.write_text("\n".join(["OFF", f"{len(pos)} {len(face)} 0"]
-                              + [" ".join(map(repr, p)) for p in pos.tolist()]
-                              + ["3 " + " ".join(map(str, f)) for f in face]) + "\n")
+    write_off(path, pos, face)
     res = shot.main(["--meshes", str(path), str(tmp_path / "missing.off"), "--reps", "2",
                      "--out", str(tmp_path / "s.json")])
     (row,) = res["rows"]

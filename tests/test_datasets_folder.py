@@ -9,16 +9,12 @@ import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import Center
 
+from conftest import write_off
 from torch_acs.datasets import MeshCorrespondenceFolder, read_labels
 
 # Reference: a square pyramid, 5 vertices.
 REF_POS = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1]], dtype=np.float32)
 REF_FACE = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
-
-
-def write_off(path, pos, face):
-    lines = ['OFF', f'{len(pos)} {len(face)} 0'] + [' '.join(f'{v:g}' for v in p) for p in pos]
-    path.write_text('\n'.join(lines + [f'3 {a} {b} {c}' for a, b, c in face]) + '\n')
 
 
 def write_obj(path, pos, face):

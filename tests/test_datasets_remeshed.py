@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch_geometric.loader import DataLoader
 
+from conftest import write_off
 from torch_acs.datasets import (SCAPE, FAUSTRemeshed, FAUSTRemeshedNotFoundError,
                                 SCAPENotFoundError, default_faust_remeshed_root,
                                 default_faust_root, default_scape_root, labels_from_samples,
@@ -27,12 +28,6 @@ needs_scape = pytest.mark.skipif(not (SCAPE_ROOT / 'meshes' / 'mesh000.off').is_
                                  reason=f'SCAPE not found at {SCAPE_ROOT} (set TORCH_ACS_SCAPE)')
 SCAPE_TEST_SEED_0 = [6, 8, 13, 14, 15, 30, 32, 34, 40, 41, 42, 46, 49, 50, 53, 56, 58, 59, 61,
                      62, 69]
-
-
-def write_off(path, pos, face):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lines = ['OFF', f'{len(pos)} {len(face)} 0'] + [' '.join(map(str, p)) for p in pos]
-    path.write_text('\n'.join(lines + [f'3 {a} {b} {c}' for a, b, c in face]) + '\n')
 
 
 def tetra(shift=0.0):

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch_geometric.data import Batch
 
 from benchmarks import train as harness
+from conftest import write_off
 from benchmarks.results.curves import load_results, plot_curves
 from benchmarks.results.table import results_table
 from torch_acs.experiment.training import flush_denormal_enabled
@@ -277,10 +278,7 @@ def test_export_fixed_connectivity_refuses_other_meshes(reference_run, tmp_path)
     full, _ = reference_run
     shape = SyntheticCorrespondence(split="test", num_train=3, num_test=2, num_vertices=240)[0]
     path = tmp_path / "reference.off"
-    lines = ["OFF", f"{shape.num_nodes} {shape.face.size(1)} 0"]
-    lines += [" ".join(f"{c:.9g}" for c in p) for p in shape.pos.tolist()]
-    lines += ["3 " + " ".join(map(str, f)) for f in shape.face.T.tolist()]
-    path.write_text("\n".join(lines) + "\n")
+    write_off(path, shape.pos, shape.face.T)
     weights = tmp_path / "w.pt"
     assert export.main([str(full), "--out", str(weights), "--fixed-connectivity", str(path)]) == 0
     model = load_weights(weights)

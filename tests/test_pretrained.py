@@ -5,12 +5,11 @@ import pytest
 import torch
 from torch_geometric.data import Data
 
-from conftest import FAUST_REG
+from conftest import requires_faust, write_off
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.pretrained import faust_correspondence, load_weights
 
-pytestmark = pytest.mark.skipif(not (FAUST_REG / "tr_reg_000.ply").exists(),
-                                reason="FAUST not available")
+pytestmark = requires_faust
 
 
 @pytest.fixture(scope="module")
@@ -140,10 +139,7 @@ def test_orient_auto_keeps_the_less_torn_map(model, unseen):
 def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
     mesh, _ = unseen
     path = tmp_path / "scan.off"
-    lines = ["OFF", f"{mesh.num_nodes} {mesh.face.size(1)} 0"]
-    lines += [" ".join(f"{c:.9g}" for c in p) for p in mesh.pos.tolist()]
-    lines += ["3 " + " ".join(map(str, f)) for f in mesh.face.T.tolist()]
-    path.write_text("\n".join(lines) + "\n")
+    write_off(path, mesh.pos, mesh.face.T)
     from_file = model.predict(path)
     from_data = model.predict(Data(pos=torch.tensor(np.loadtxt(path, skiprows=2,
                                                                max_rows=mesh.num_nodes),

@@ -8,14 +8,13 @@ import pytest
 import torch
 from torch_geometric.data import Data
 
-from conftest import FAUST_REG
+from conftest import requires_faust
 from torch_acs.pretrained import faust_acscnn_paper
 
 REPO = Path(__file__).resolve().parents[1]
 PREDICTIONS = REPO / "results" / "faust" / "acscnn_paper_s0_predictions.npz"
 
-pytestmark = pytest.mark.skipif(not (FAUST_REG / "tr_reg_000.ply").exists(),
-                                reason="FAUST not available")
+pytestmark = requires_faust
 
 
 @pytest.fixture(scope="module")

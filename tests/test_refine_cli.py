@@ -6,15 +6,9 @@ import numpy as np
 import pytest
 
 from benchmarks import refine
+from conftest import write_off
 from torch_acs.geometry.mesh import mesh_edges
 from torch_acs.geometry.primitives import icosphere
-
-
-def _write_off(path, pos, face):
-    lines = ['OFF', f'{len(pos)} {len(face)} 0']
-    lines += [' '.join(f'{c:.12g}' for c in p) for p in pos]
-    lines += ['3 ' + ' '.join(map(str, f)) for f in face]
-    path.write_text('\n'.join(lines) + '\n')
 
 
 @pytest.fixture(scope='module')
@@ -25,12 +19,12 @@ def folder(tmp_path_factory):
     pos, face = icosphere(3)
     x, y, z = pos.T
     pos = pos * (1 + 0.25 * x * y + 0.15 * z ** 3 + 0.1 * x)[:, None]
-    _write_off(root / 'reference.off', pos, face)
+    write_off(root / 'reference.off', pos, face)
     rng = np.random.default_rng(0)
     truth = {}
     for name, scale in (('a', 1.0), ('b', 5.0)):
         perm = rng.permutation(len(pos))
-        _write_off(root / f'{name}.off', scale * pos[perm] + 0.5, np.argsort(perm)[face])
+        write_off(root / f'{name}.off', scale * pos[perm] + 0.5, np.argsort(perm)[face])
         labels = perm.copy()
         if name == 'b':
             labels[rng.choice(len(pos), len(pos) // 5, replace=False)] = -1
