@@ -20,6 +20,9 @@ to the dataset's reference with
 * ``spectral-pmf``: :func:`torch_acs.refine.spectral_product_manifold_filter`
   (heat kernels in ``--k-end`` eigenfunctions);
 * ``zoomout``: :func:`torch_acs.refine.zoomout` (``--k-start`` .. ``--k-end``),
+* ``symmetric-zoomout``: :func:`torch_acs.refine.symmetric_zoomout`, ZoomOut that
+  undoes mirrored parts through the reference's left-right symmetry
+  (:func:`torch_acs.refine.reflective_symmetry`, computed once),
 
 the spectral methods on unit-area bases (shape and reference may differ in
 scale, as FAUST_r and the FAUST template do). It writes the Princeton scores
@@ -44,7 +47,8 @@ from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.geometry.mesh import vertex_masses
 from torch_acs.metrics.geodesic import heat_geodesic_matrix
 from torch_acs.refine import (gaussian_kernel, laplacian_basis, nearest_spacing,
-                              product_manifold_filter, spectral_product_manifold_filter, zoomout)
+                              product_manifold_filter, reflective_symmetry,
+                              spectral_product_manifold_filter, symmetric_zoomout, zoomout)
 
 
 def _split_predictions(data):
@@ -110,7 +114,8 @@ def main(argv=None):
                         help="dataset location (default: the dataset's own)")
     parser.add_argument('--reference', type=Path, default=None,
                         help='reference mesh of datasets that need one (as for train)')
-    parser.add_argument('--method', choices=('pmf', 'spectral-pmf', 'zoomout'), default='pmf')
+    parser.add_argument('--method', choices=('pmf', 'spectral-pmf', 'zoomout', 'symmetric-zoomout'),
+                        default='pmf')
     parser.add_argument('--sigmas', type=float, nargs='+', default=[3.0, 2.0, 1.0],
                         help='pmf: kernel widths in units of the median vertex spacing')
     parser.add_argument('--k-start', type=int, default=20)
@@ -141,6 +146,12 @@ def main(argv=None):
     ref_basis = (None if args.method == 'pmf'
                  else laplacian_basis(reference.pos, reference.face, args.k_end, unit_area=True))
     ref_basis_s = time.perf_counter() - t0
+    symmetry, symmetry_info = None, None
+    if args.method == 'symmetric-zoomout':
+        t0 = time.perf_counter()
+        symmetry, symmetry_info = reflective_symmetry(reference.pos, reference.face, k=args.k_end,
+                                                      return_info=True)
+        symmetry_info['seconds'] = time.perf_counter() - t0
     sigmas = ([s * nearest_spacing(geodesic.matrix) for s in args.sigmas]
               if args.method == 'pmf' else None)
     t0 = time.perf_counter()
@@ -158,6 +169,12 @@ def main(argv=None):
         basis = laplacian_basis(mesh.pos, mesh.face, args.k_end, unit_area=True)
         if args.method == 'spectral-pmf':
             return spectral_product_manifold_filter(p, basis, ref_basis)
+        if args.method == 'symmetric-zoomout':
+            out, info = symmetric_zoomout(p, mesh.pos, mesh.face, reference.pos, reference.face,
+                                          symmetry, basis, ref_basis, args.k_start, args.k_end,
+                                          args.step, return_info=True)
+            choices.append(info)
+            return out
         return zoomout(p, basis, ref_basis, args.k_start, args.k_end, args.step)
 
     def scores(p, t):
@@ -166,7 +183,7 @@ def main(argv=None):
         return {'acc_0': r['acc_0'], 'acc_0.01': r['acc_0.01'], 'mean_error': r['mean_error'],
                 'thresholds': r['thresholds'].tolist(), 'curve': r['curve'].tolist()}
 
-    refined, per_shape = [], []
+    refined, per_shape, choices = [], [], []
     short = ('acc_0', 'acc_0.01', 'mean_error')
     for name, mesh, p, t in zip(names, meshes, preds, targets):
         t0 = time.perf_counter()
@@ -176,6 +193,8 @@ def main(argv=None):
         per_shape.append({'name': name, 'refine_s': t1 - t0,
                           'before': {key: before[key] for key in short},
                           'after': {key: after[key] for key in short}})
+        if choices:
+            per_shape[-1]['symmetric_zoomout'] = choices[-1]
         print(f"{name}: acc@0 {before['acc_0']:.4f} -> {after['acc_0']:.4f}, "
               f"acc@0.01 {before['acc_0.01']:.4f} -> {after['acc_0.01']:.4f}, "
               f"mean error {before['mean_error']:.4f} -> {after['mean_error']:.4f} "
@@ -196,6 +215,7 @@ def main(argv=None):
                        {'k': args.k_end, 'unit_area': True} if args.method == 'spectral-pmf' else
                        {'k_start': args.k_start, 'k_end': args.k_end, 'step': args.step,
                         'unit_area': True}),
+        'reference_symmetry': symmetry_info,
         'num_shapes': len(names),
         'reference_basis_s': ref_basis_s,
         'reference_kernels_s': ref_kernels_s,

@@ -81,6 +81,25 @@ def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypat
         model.predict(mesh, refine="zoomout", reference=wrong)
 
 
+def test_symmetric_zoomout_on_an_unseen_remeshed_shape(model, unseen):
+    """predict(refine='symmetric-zoomout'): a right map stays right (the mirrored-part
+    repairs are tested in test_refine_symmetry), the symmetry is computed once."""
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, truth = unseen
+    template = load_faust_mesh(0)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    res = princeton_curve(model.predict(mesh, refine="symmetric-zoomout"), truth, geodesic)
+    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    print(f"symmetric-zoomout: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, "
+          f"acc@0.1 {curve[0.1]:.4f}, mean {res['mean_error']:.4f}")
+    assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
+    assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
+    assert curve[0.1] > REFINED_ACC_01_BOUND, curve[0.1]
+    symmetry = model._reference_symmetry(None)
+    assert model._reference_symmetry(None) is symmetry and symmetry.shape == (6890,)
+
+
 def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen):
     """The unseen mesh turned to face backwards: the plain map breaks down (the
     input includes coordinates), predict(orient=True) finds the turn back and

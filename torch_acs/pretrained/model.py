@@ -218,13 +218,20 @@ class CorrespondenceModel(torch.nn.Module):
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
         ``k`` = 20 → 80 in steps of 5): smoother, fewer far-off vertices,
-        fewer exact hits (see the README's remeshing table).  It needs the
+        fewer exact hits (see the README's remeshing table).
+        ``refine="symmetric-zoomout"`` (:func:`torch_acs.refine.symmetric_zoomout`)
+        also undoes parts that the network or ZoomOut mirrored left for right
+        (swapped legs of sideways poses, a whole mirror image), through the
+        reference's left–right symmetry (:func:`torch_acs.refine.reflective_symmetry`,
+        computed once per reference); the best choice for FAUST-like bodies.
+        Both need the
         reference mesh, ``reference`` (a ``Data`` or a mesh file; default: the
         FAUST template ``tr_reg_000`` read from ``$TORCH_ACS_FAUST``, which
         cannot ship with the package).
         """
-        if refine not in (None, "zoomout"):
-            raise ValueError(f"refine must be None or 'zoomout', got {refine!r}")
+        if refine not in (None, "zoomout", "symmetric-zoomout"):
+            raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
+                             f"{refine!r}")
         if orient not in (False, True, "auto"):
             raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
@@ -246,7 +253,14 @@ class CorrespondenceModel(torch.nn.Module):
         basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
                                 ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
-        return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
+        if refine == "zoomout":
+            return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
+        from torch_acs.refine import symmetric_zoomout
+
+        _, ref = self._reference(reference)
+        return torch.from_numpy(symmetric_zoomout(
+            pred.numpy(), shape.pos.detach().cpu(), shape.face.detach().cpu(), ref.pos, ref.face,
+            self._reference_symmetry(reference), basis, ref_basis, start, end, step))
 
     def oriented(self, mesh: MeshLike, reference: Optional[MeshLike] = None) -> Data:
         """A copy of ``mesh`` turned about the vertical axis so that its torso faces
@@ -311,6 +325,17 @@ class CorrespondenceModel(torch.nn.Module):
         basis = laplacian_basis(reference.pos, reference.face, ZOOMOUT_K[1], unit_area=True)
         self._ref_basis = (key, basis)
         return basis
+
+    def _reference_symmetry(self, reference: Optional[MeshLike]):
+        from torch_acs.refine import reflective_symmetry
+
+        key, reference = self._reference(reference)
+        cached = getattr(self, "_ref_symmetry", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        symmetry = reflective_symmetry(reference.pos, reference.face, k=ZOOMOUT_K[1])
+        self._ref_symmetry = (key, symmetry)
+        return symmetry
 
     def forward(self, mesh: MeshLike) -> Tensor:
         return self.predict(mesh)
