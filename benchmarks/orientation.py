@@ -12,7 +12,9 @@ turns of 0, 90, 180, 270 degrees estimate the turn from the torso, the last
 pass sees the shape turned to face like the template), and for the angles of
 ``--zoomout-yaw`` the maps of ``--zoomout-of`` refined by ZoomOut
 (``zoomout``, ``orient+zoomout``, the settings of
-``predict(refine="zoomout")``); ``auto`` (and, when both are refined,
+``predict(refine="zoomout")``; with ``--refine symmetric-zoomout`` by
+:func:`torch_acs.refine.symmetric_zoomout` instead, keys ``symmetric-zoomout``,
+``orient+symmetric-zoomout``); ``auto`` (and, when both are refined,
 ``auto+zoomout``) is what ``predict(orient="auto")`` returns: of the network's
 two maps the one that tears fewer edges (:func:`torch_acs.metrics.tear_fraction`:
 chosen without ground truth), refined or not.
@@ -41,6 +43,8 @@ def main(argv=None):
     p.add_argument("--zoomout-yaw", type=float, nargs="*", default=[0])
     p.add_argument("--zoomout-of", nargs="*", default=["raw", "orient"],
                    choices=["raw", "orient"], help="maps refined at --zoomout-yaw")
+    p.add_argument("--refine", default="zoomout", choices=["zoomout", "symmetric-zoomout"],
+                   help="refinement of the maps of --zoomout-of (as predict(refine=...))")
     p.add_argument("--limit", type=int, default=None, help="first N test shapes only")
     p.add_argument("--weights", default=None, help="weights file (default: the shipped one)")
     p.add_argument("--threads", type=int, default=1)
@@ -51,7 +55,7 @@ def main(argv=None):
     from torch_acs.metrics import GeodesicDistances
     from torch_acs.pretrained import faust_correspondence, load_weights
     from torch_acs.pretrained.model import ZOOMOUT_K, rotate_about_y, turned_is_less_torn
-    from torch_acs.refine import laplacian_basis, zoomout
+    from torch_acs.refine import laplacian_basis, symmetric_zoomout, zoomout
 
     model = faust_correspondence() if args.weights is None else load_weights(args.weights)
     cfg = RunConfig(dataset=args.dataset, progress=False)
@@ -61,6 +65,14 @@ def main(argv=None):
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     ref_basis = model._reference_basis(None)
     start, end, step = ZOOMOUT_K
+    symmetry = model._reference_symmetry(None) if args.refine == "symmetric-zoomout" else None
+
+    def refine(pred, shape, basis):
+        if symmetry is None:
+            return zoomout(pred, basis, ref_basis, start, end, step)
+        return symmetric_zoomout(pred, shape.pos, shape.face, template.pos, template.face,
+                                 symmetry, basis, ref_basis, start, end, step)
+
     collected, seconds, yaw_found, per_shape = {}, {}, {}, []
     for shape in shapes:
         name = str(getattr(shape, "name", "?"))
@@ -79,12 +91,12 @@ def main(argv=None):
             if yaw in args.zoomout_yaw:
                 if basis is None:  # intrinsic: the same for every turn
                     basis = laplacian_basis(shape.pos, shape.face, end, unit_area=True)
+                name_of = {"raw": args.refine, "orient": f"orient+{args.refine}"}
                 for method in args.zoomout_of:
-                    key = "zoomout" if method == "raw" else "orient+zoomout"
-                    preds[key] = torch.from_numpy(
-                        zoomout(preds[method].numpy(), basis, ref_basis, start, end, step))
-                if {"zoomout", "orient+zoomout"} <= set(preds):
-                    preds["auto+zoomout"] = preds["orient+zoomout" if turn else "zoomout"]
+                    preds[name_of[method]] = torch.from_numpy(
+                        refine(preds[method].numpy(), shape, basis))
+                if set(name_of.values()) <= set(preds):
+                    preds[f"auto+{args.refine}"] = preds[name_of["orient" if turn else "raw"]]
             per_shape.append({"name": name, "yaw": yaw, "methods": {
                 k: {"mean_error": princeton_scores(v, target, geodesic)["mean_error"],
                     "tear_fraction": tear_fraction(shape.pos, shape.face, template.pos, v)}
@@ -111,7 +123,7 @@ def main(argv=None):
             f"{100 * rows[yaw][m]['acc_0.05']:.2f} %" for m in methods))
     result = {"command": script_command(argv, "orientation"), "dataset": args.dataset,
               "shapes": [str(getattr(s, "name", "?")) for s in shapes],
-              "threads": args.threads, "model": repr(model), "rows": rows,
+              "threads": args.threads, "refine": args.refine, "model": repr(model), "rows": rows,
               "per_shape": per_shape}
     if args.out:
         write_json(args.out, result)
