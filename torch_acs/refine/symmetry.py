@@ -85,6 +85,18 @@ def _face_orientation(pos, face, ref_pos, ref_normals, pred) -> np.ndarray:
     return np.einsum('ij,ij->i', image, normal)
 
 
+def _signed_faces(pos, face, ref_pos, ref_face, pred, ref_normals=None):
+    """Checked ``(pos, face)`` and the ``[F]`` signed image areas of ``pred``."""
+    pos, face = _mesh(pos, face)
+    pred = _as_numpy(pred, np.int64).ravel()
+    if ref_normals is None:
+        ref_pos, ref_normals = _reference_normals(ref_pos, ref_face)
+    else:
+        ref_pos = _as_numpy(ref_pos, np.float64)
+    _check_map(pred, len(pos), len(ref_pos))
+    return pos, face, _face_orientation(pos, face, ref_pos, ref_normals, pred)
+
+
 def _ring_sum(face: np.ndarray, num_nodes: int, values: np.ndarray, rings: int) -> np.ndarray:
     """Per vertex, the sum of the face ``values`` over its incident faces, then
     summed over the ``rings``-ring neighbourhood (closed 1-ring, ``rings`` times)."""
@@ -113,18 +125,11 @@ def orientation_reversed(pos, face, ref_pos, ref_face, pred, rings: int = 3,
     reversed when these signed areas, summed over the triangles within
     ``rings + 1`` edges of it, are negative (single triangles are too noisy:
     a map is many-to-one at the reference's resolution).  Triangles across a
-    tear have large images of either sign, so near a seam the test is noisy.  Both meshes must be
-    consistently wound; the winding's sense (outward or inward) is found from
-    the signed volume, so either is accepted.
+    tear have large images of either sign, so near a seam the test is noisy.
+    Both meshes must be consistently wound; the winding's sense (outward or
+    inward) is found from the signed volume, so either is accepted.
     """
-    pos, face = _mesh(pos, face)
-    pred = _as_numpy(pred, np.int64).ravel()
-    if _ref_normals is None:
-        ref_pos, ref_normals = _reference_normals(ref_pos, ref_face)
-    else:
-        ref_pos, ref_normals = _as_numpy(ref_pos, np.float64), _ref_normals
-    _check_map(pred, len(pos), len(ref_pos))
-    signed = _face_orientation(pos, face, ref_pos, ref_normals, pred)
+    pos, face, signed = _signed_faces(pos, face, ref_pos, ref_face, pred, _ref_normals)
     return _ring_sum(face, len(pos), signed, rings) < 0
 
 
@@ -132,14 +137,7 @@ def reversed_fraction(pos, face, ref_pos, ref_face, pred, _ref_normals=None) -> 
     """The fraction of the image area (signed areas as in :func:`orientation_reversed`,
     triangle by triangle) that is turned round: about 0 for a correct map, about 1
     for one mirrored as a whole."""
-    pos, face = _mesh(pos, face)
-    pred = _as_numpy(pred, np.int64).ravel()
-    if _ref_normals is None:
-        ref_pos, ref_normals = _reference_normals(ref_pos, ref_face)
-    else:
-        ref_pos, ref_normals = _as_numpy(ref_pos, np.float64), _ref_normals
-    _check_map(pred, len(pos), len(ref_pos))
-    signed = _face_orientation(pos, face, ref_pos, ref_normals, pred)
+    _, _, signed = _signed_faces(pos, face, ref_pos, ref_face, pred, _ref_normals)
     total = np.abs(signed).sum()
     return float(np.abs(signed[signed < 0]).sum() / total) if total > 0 else 0.0
 
