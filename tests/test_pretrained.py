@@ -18,6 +18,27 @@ def model():
 
 
 @pytest.fixture(scope="module")
+def template():
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    return load_faust_mesh(0)
+
+
+@pytest.fixture(scope="module")
+def geodesic(template):
+    return GeodesicDistances(template.pos, template.face, progress=False)
+
+
+def scored(pred, truth, geodesic, label):
+    """Princeton curve of ``pred`` (printed as ``label``) and ``{threshold: accuracy}``."""
+    res = princeton_curve(pred, truth, geodesic)
+    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
+    print(f"{label}: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, "
+          f"acc@0.1 {curve[0.1]:.4f}, mean {res['mean_error']:.4f}")
+    return res, curve
+
+
+@pytest.fixture(scope="module")
 def unseen():
     """FAUST tr_reg_085 (a test shape) remeshed to about 3000 vertices (training used
     4000), vertices shuffled, scaled by 1.3 and moved; labels by closest point."""
@@ -37,33 +58,20 @@ def test_predicts_a_template_vertex_for_every_vertex(model, unseen):
     assert model.info["num_classes"] == 6890 and model.info["trained_on"]
 
 
-def test_accuracy_on_an_unseen_remeshed_shape(model, unseen):
-    from torch_acs.datasets.faust import load_faust_mesh
-
+def test_accuracy_on_an_unseen_remeshed_shape(model, unseen, geodesic):
     mesh, truth = unseen
-    template = load_faust_mesh(0)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
-    res = princeton_curve(model.predict(mesh), truth, geodesic)
-    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
-    print(f"plain: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, acc@0.1 {curve[0.1]:.4f}, "
-          f"mean {res['mean_error']:.4f}")
+    res, curve = scored(model.predict(mesh), truth, geodesic, "plain")
     # Bounds below what the shipped weights measured here (README: mean error
     # and acc@0.05 of this very test), far above chance (mean error ~0.5).
     assert res["mean_error"] < MEAN_ERROR_BOUND, res["mean_error"]
     assert curve[0.05] > ACC_005_BOUND, curve[0.05]
 
 
-def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypatch):
+def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, template, geodesic,
+                                                        monkeypatch):
     """predict(refine='zoomout') with the FAUST template as the default reference."""
-    from torch_acs.datasets.faust import load_faust_mesh
-
     mesh, truth = unseen
-    template = load_faust_mesh(0)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
-    res = princeton_curve(model.predict(mesh, refine="zoomout"), truth, geodesic)
-    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
-    print(f"zoomout: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, "
-          f"acc@0.1 {curve[0.1]:.4f}, mean {res['mean_error']:.4f}")
+    res, curve = scored(model.predict(mesh, refine="zoomout"), truth, geodesic, "zoomout")
     assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
     assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
     assert curve[0.1] > REFINED_ACC_01_BOUND, curve[0.1]
@@ -81,18 +89,12 @@ def test_zoomout_refinement_on_an_unseen_remeshed_shape(model, unseen, monkeypat
         model.predict(mesh, refine="zoomout", reference=wrong)
 
 
-def test_symmetric_zoomout_on_an_unseen_remeshed_shape(model, unseen):
+def test_symmetric_zoomout_on_an_unseen_remeshed_shape(model, unseen, geodesic):
     """predict(refine='symmetric-zoomout'): a right map stays right (the mirrored-part
     repairs are tested in test_refine_symmetry), the symmetry is computed once."""
-    from torch_acs.datasets.faust import load_faust_mesh
-
     mesh, truth = unseen
-    template = load_faust_mesh(0)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
-    res = princeton_curve(model.predict(mesh, refine="symmetric-zoomout"), truth, geodesic)
-    curve = dict(zip(np.round(res["thresholds"], 6), res["curve"]))
-    print(f"symmetric-zoomout: acc@0 {curve[0.0]:.4f}, acc@0.05 {curve[0.05]:.4f}, "
-          f"acc@0.1 {curve[0.1]:.4f}, mean {res['mean_error']:.4f}")
+    res, curve = scored(model.predict(mesh, refine="symmetric-zoomout"), truth, geodesic,
+                        "symmetric-zoomout")
     assert res["mean_error"] < REFINED_MEAN_ERROR_BOUND, res["mean_error"]
     assert curve[0.05] > REFINED_ACC_005_BOUND, curve[0.05]
     assert curve[0.1] > REFINED_ACC_01_BOUND, curve[0.1]
@@ -100,18 +102,15 @@ def test_symmetric_zoomout_on_an_unseen_remeshed_shape(model, unseen):
     assert model._reference_symmetry(None) is symmetry and symmetry.shape == (6890,)
 
 
-def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen):
+def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen, geodesic):
     """The unseen mesh turned to face backwards: the plain map breaks down (the
     input includes coordinates), predict(orient=True) finds the turn back and
     scores as well as the plain map of the mesh as it was."""
     import math
 
-    from torch_acs.datasets.faust import load_faust_mesh
     from torch_acs.pretrained.model import rotate_about_y
 
     mesh, truth = unseen
-    template = load_faust_mesh(0)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     turned = Data(pos=rotate_about_y(mesh.pos, math.pi), face=mesh.face)
     plain = princeton_curve(model.predict(turned), truth, geodesic)
     res = princeton_curve(model.predict(turned, orient=True), truth, geodesic)
@@ -126,19 +125,16 @@ def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen):
     assert abs(math.remainder(back + math.pi, 2 * math.pi)) < math.radians(25), back
 
 
-def test_orient_auto_keeps_the_less_torn_map(model, unseen):
+def test_orient_auto_keeps_the_less_torn_map(model, unseen, template, geodesic):
     """orient='auto' returns whichever of the two maps (as given, turned to face
     like the template) tears fewer edges: on the mesh turned backwards that is
     the turned one, which scores like the plain map of the mesh as it was."""
     import math
 
-    from torch_acs.datasets.faust import load_faust_mesh
     from torch_acs.metrics import tear_fraction
     from torch_acs.pretrained.model import rotate_about_y
 
     mesh, truth = unseen
-    template = load_faust_mesh(0)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     turned = Data(pos=rotate_about_y(mesh.pos, math.pi), face=mesh.face)
     plain, oriented = model.predict(turned), model.predict(turned, orient=True)
     auto = model.predict(turned, orient="auto")

@@ -1,17 +1,14 @@
 """torch_acs.pretrained.faust_acscnn_paper: the shipped paper-setting FAUST model
 reproduces the committed test predictions of its run, follows a reordering of
 the vertices, and refuses meshes of another triangulation."""
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 from torch_geometric.data import Data
 
-from conftest import requires_faust
+from conftest import REPO, requires_faust
 from torch_acs.pretrained import faust_acscnn_paper
 
-REPO = Path(__file__).resolve().parents[1]
 PREDICTIONS = REPO / "results" / "faust" / "acscnn_paper_s0_predictions.npz"
 
 pytestmark = requires_faust
