@@ -103,6 +103,9 @@ def test_label_validation_names_the_file(folder, tmp_path):
     with pytest.raises(ValueError, match=r'split\.labels\.npy: label 5 \(vertex 4\) outside '
                                          r'\[-1, 5\)'):
         MeshCorrespondenceFolder(folder, **kwargs)
+    np.save(folder / 'split.labels.npy', np.array([1, 2, 3, 4, 5, 5]))
+    with pytest.raises(ValueError, match=r'label 5 \(vertex 4\).*count from 1\? then subtract 1'):
+        MeshCorrespondenceFolder(folder, **kwargs)
     np.save(folder / 'split.labels.npy', np.array([0, 1, 2, 3, -2, -1]))
     with pytest.raises(ValueError, match=r'label -2 \(vertex 4\)'):
         MeshCorrespondenceFolder(folder, **kwargs)
@@ -176,3 +179,6 @@ def test_read_labels_formats(tmp_path):
     np.save(tmp_path / 'b.labels.npy', np.array([3, -1], dtype=np.int16))
     labels = read_labels(tmp_path / 'b.labels.npy')
     assert labels.dtype == np.int64 and labels.tolist() == [3, -1]
+    # a byte-order mark (editors on Windows write one) is not part of the first label
+    (tmp_path / 'c.labels.txt').write_bytes(b'\xef\xbb\xbf4\n5\n')
+    assert read_labels(tmp_path / 'c.labels.txt').tolist() == [4, 5]

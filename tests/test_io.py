@@ -117,6 +117,25 @@ def test_off_errors_name_the_file(tmp_path):
     raises_for(write(tmp_path, 'text.off', 'hello world\n'), 'not an OFF file')
 
 
+def test_off_comments_in_any_encoding_and_a_byte_order_mark(tmp_path):
+    body = '5 4 0\n' + vertex_lines() + ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    for name, head in [('latin1.off', 'OFF\n# café\n'.encode('latin-1')),
+                       ('utf8.off', 'OFF  # scan d’été\n'.encode('utf-8')),
+                       # Å is C3 85 in UTF-8, and U+0085 a line break to str.splitlines
+                       ('next_line.off', 'OFF\n# Ångström 9 9\n'.encode('utf-8')),
+                       ('bom.off', b'\xef\xbb\xbfOFF\n')]:
+        check(read_mesh(write(tmp_path, name, head + body.encode())), POS, TRIS)
+    bad = ('OFF\n' + body.replace('0.5 0.5 1.25', '0.5 0.5 1.25é')).encode('utf-8')
+    raises_for(write(tmp_path, 'data.off', bad), 'non-ASCII bytes outside comments in data line')
+
+
+def test_home_directory_in_paths(tmp_path, monkeypatch):
+    monkeypatch.setenv('HOME', str(tmp_path))
+    write(tmp_path, 'scan.off', 'OFF\n5 4 0\n' + vertex_lines()
+          + ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS))
+    check(read_mesh('~/scan.off'), POS, TRIS)
+
+
 def test_point_clouds_only_when_allowed(tmp_path):
     for name, text in [('cloud.off', 'OFF\n5 0 0\n' + vertex_lines()),
                        ('cloud.obj', ''.join(f'v {x:g} {y:g} {z:g}\n' for x, y, z in POS))]:

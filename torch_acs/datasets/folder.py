@@ -36,7 +36,7 @@ def read_labels(path: PathLike) -> np.ndarray:
                              f'{list(labels.shape)}')
         return labels.astype(np.int64)
     words = []
-    for line in path.read_text().splitlines():
+    for line in path.read_text(encoding='utf-8-sig', errors='replace').splitlines():
         words.extend(line.split('#', 1)[0].split())
     try:
         return np.array([int(w) for w in words], dtype=np.int64)
@@ -237,7 +237,10 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
             bad = (y < UNLABELLED) | (y >= num_classes)
             if bad.any():
                 first = int(np.flatnonzero(bad)[0])
+                hint = ''
+                if int(y[first]) == num_classes and not (y == 0).any():
+                    hint = ' (no label is 0: do they count from 1? then subtract 1)'
                 raise ValueError(f'{label_path}: label {int(y[first])} (vertex {first}) outside '
                                  f'[-1, {num_classes}), the reference having {num_classes} '
-                                 f'vertices')
+                                 f'vertices{hint}')
         return Data(pos=mesh.pos, face=mesh.face, y=torch.from_numpy(y), name=name)

@@ -85,7 +85,7 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
             no faces without ``allow_point_cloud``.
         FileNotFoundError: when ``path`` does not exist.
     """
-    path = Path(path)
+    path = Path(path).expanduser()
     suffix = ('.' + format.lower().lstrip('.')) if format is not None else path.suffix.lower()
     if suffix not in READERS:
         raise MeshFormatError(path, f'unknown mesh file extension {suffix or "(none)"!r}; '

@@ -21,15 +21,21 @@ _KEYWORD = re.compile(r'^(ST)?(C)?(N)?(4)?(n)?OFF$')
 
 
 def _data_lines(path: PathLike, raw: bytes) -> List[str]:
-    try:
-        text = raw.decode('ascii')
-    except UnicodeDecodeError as error:
-        raise MeshFormatError(path, f'not an ASCII OFF file (byte {error.start} is not ASCII; '
-                              f'binary OFF is not supported)') from None
-    lines = text.splitlines()
-    if '#' in text:
-        lines = [line.split('#', 1)[0] for line in lines]
-    return [line for line in (raw_line.strip() for raw_line in lines) if line]
+    if raw.startswith(b'\xef\xbb\xbf'):  # a UTF-8 byte-order mark
+        raw = raw[3:]
+    # Lines are split as bytes (\n, \r\n or \r only; str.splitlines would also
+    # break at characters such as U+0085, a byte of many UTF-8 letters), comments cut
+    # off, and only then decoded: comments may be in any encoding, data must be ASCII.
+    lines = raw.replace(b'\r\n', b'\n').replace(b'\r', b'\n').split(b'\n')
+    if b'#' in raw:
+        lines = [line.split(b'#', 1)[0] for line in lines]
+    lines = [line for line in (raw_line.strip().decode('latin-1') for raw_line in lines) if line]
+    for number, line in enumerate(lines):
+        if not line.isascii():
+            raise MeshFormatError(path, f'not an ASCII OFF file (non-ASCII bytes outside '
+                                  f'comments in data line {number + 1}; binary OFF is not '
+                                  f'supported)')
+    return lines
 
 
 def _table(lines: List[str], dtype) -> Optional[np.ndarray]:
