@@ -722,3 +722,21 @@ def test_property_rigid_motion_and_scale_invariance(mesh, log_scale):
     b = albo_operators(moved, face, num_angles=3)
     np.testing.assert_array_equal(a.index, b.index)
     assert np.abs(a.weight - b.weight).max() < 1e-5
+
+
+def test_faces_all_of_zero_area_are_refused():
+    pos = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], dtype=np.float64)
+    face = np.array([[0, 1, 2], [1, 2, 3]])
+    with pytest.raises(ValueError, match="all 2 faces of data.face have zero area"):
+        ALBOTransform(num_angles=2)(as_data(pos, face))
+
+
+def test_bfloat16_positions_are_read_as_their_values():
+    pos, face = bumpy(1)
+    low = as_data(pos, face)
+    low.pos = low.pos.to(torch.bfloat16)
+    out = ALBOTransform(num_angles=2)(low)
+    ref = as_data(low.pos.double().numpy(), face)
+    ref = ALBOTransform(num_angles=2)(ref)
+    assert out.albo_weight.dtype == torch.bfloat16
+    torch.testing.assert_close(out.albo_weight.double(), ref.albo_weight.to(torch.bfloat16).double())

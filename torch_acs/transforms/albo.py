@@ -11,6 +11,8 @@ from torch_geometric.data import Batch, Data
 from torch_geometric.transforms import BaseTransform
 
 from ..geometry.albo import albo_operators, check_albo_parameters
+from ..geometry.mesh import face_areas
+from ..geometry.validation import normalize_scale
 from ..utils.files import atomic_write
 
 
@@ -67,7 +69,8 @@ class ALBOTransform(BaseTransform):
     :class:`torch_acs.geometry.validation.MeshWarning`; isolated vertices get
     zero rows and columns. A :obj:`data` without faces (no :obj:`face`, or an
     empty one, ``[3, 0]`` or ``[0, 3]``) is a point cloud, not a triangle mesh,
-    and raises a :class:`ValueError` (the low-level
+    and raises a :class:`ValueError`, as does one whose faces all have zero
+    area (the low-level
     :func:`torch_acs.geometry.albo_operators` still returns all-zero
     self-loops for it). See ``docs/robustness.md``.
 
@@ -98,7 +101,8 @@ class ALBOTransform(BaseTransform):
         self.cache_dir = cache_dir
 
     def forward(self, data: Data) -> Data:
-        r"""Adds :obj:`albo_index` and :obj:`albo_weight` to :obj:`data` (in place).
+        r"""Adds :obj:`albo_index` and :obj:`albo_weight` to :obj:`data` (in place;
+        ``transform(data)``, like every PyG transform, works on a shallow copy).
 
         Args:
             data (torch_geometric.data.Data or torch_geometric.data.Batch): A
@@ -123,8 +127,15 @@ class ALBOTransform(BaseTransform):
                              "computed in NumPy and are not differentiable with respect to "
                              "pos; set data.pos = data.pos.detach() first (the operators are "
                              "then constants for autograd)")
-        pos_np = pos.detach().cpu().numpy().astype(np.float64)
+        pos_np = pos.detach().cpu().double().numpy()  # (numpy has no bfloat16)
         face_np = face.detach().cpu().numpy().T.astype(np.int64)
+        if len(face_np) and len(pos_np) and face_np.min() >= 0 and \
+                face_np.max() < len(pos_np) and \
+                not face_areas(normalize_scale(pos_np), face_np).any():
+            raise ValueError(f"ALBOTransform needs a triangle mesh, but all {len(face_np)} "
+                             f"faces of data.face have zero area (collinear or coincident "
+                             f"corners): there is no surface, and the operators would be "
+                             f"all zero")
         index, weight = self._operators(pos_np, face_np)
         data.albo_index = torch.from_numpy(np.asarray(index)).to(device=pos.device,
                                                                  dtype=torch.long)
