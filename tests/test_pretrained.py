@@ -162,6 +162,45 @@ def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
     assert torch.equal(from_file, from_data)
 
 
+def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):
+    """The remesher depends on the order of its input and the operators on the winding
+    sense: predict works on the canonical representative, so a shuffled vertex and face
+    list, triangles wound inward, or the surface split along a seam (its vertices
+    duplicated, as exporters do at texture seams) give the same map."""
+    mesh, _ = unseen
+    pos, face = mesh.pos, mesh.face
+    base = model.predict(mesh)
+    rng = np.random.default_rng(3)
+    perm = torch.from_numpy(rng.permutation(mesh.num_nodes))
+    inverse = torch.argsort(perm)
+    shuffled = inverse[face][:, torch.from_numpy(rng.permutation(face.size(1)))]
+    assert torch.equal(model.predict(Data(pos=pos[perm], face=shuffled)), base[perm])
+    assert torch.equal(model.predict(Data(pos=pos, face=face[[0, 2, 1]])), base)
+    # seam: the vertices of a thin slab get copies, used by the faces on one side
+    x = pos[:, 0]
+    seam = torch.nonzero((x - x.median()).abs() < 0.01 * (x.max() - x.min())).ravel()
+    copy = torch.full((mesh.num_nodes,), -1, dtype=torch.long)
+    copy[seam] = mesh.num_nodes + torch.arange(len(seam))
+    side = pos[face].mean(0)[:, 0] > x.median()
+    split = face.clone()
+    split[:, side] = torch.where(copy[face[:, side]] >= 0, copy[face[:, side]], face[:, side])
+    assert len(seam) > 10 and int((copy[face[:, side]] >= 0).sum()) > 10
+    split_pos = torch.cat([pos, pos[seam]])
+    out = model.predict(Data(pos=split_pos, face=split))
+    assert torch.equal(out[:mesh.num_nodes], base)
+    assert torch.equal(out[mesh.num_nodes:], base[seam])
+    # refinement runs on the canonical mesh as well (a cut surface would change ZoomOut's
+    # basis); a vertex in no face is named in a warning and keeps the network's map
+    refined = model.predict(mesh, refine="zoomout")
+    far = torch.tensor([[5.0, 5.0, 5.0]])
+    with pytest.warns(UserWarning, match=r"vertices: \[%d\] of the mesh are in no" % len(split_pos)):
+        out = model.predict(Data(pos=torch.cat([split_pos, far]), face=split), refine="zoomout")
+    assert torch.equal(out[:mesh.num_nodes], refined)
+    assert torch.equal(out[mesh.num_nodes:-1], refined[seam])
+    with pytest.raises(TypeError, match="bfloat16"):
+        model.prepare(Data(pos=pos.to(torch.bfloat16), face=face))
+
+
 def test_weights_round_trip(model, tmp_path):
     from torch_acs.pretrained import export_weights
 
@@ -175,13 +214,14 @@ def test_weights_round_trip(model, tmp_path):
         load_weights(tmp_path / "bad.pt")
 
 
-# Measured with the shipped weights (the 20-epoch 3a run) on this very mesh (2026-12-17,
-# torch 2.13 CPU): mean error 0.0175, acc@0 35.5 %, acc@0.05 94.9 %, acc@0.1 99.2 %; the
-# bounds leave room for round-off differences between machines (remesher, eigen-solver, BLAS).
-# The same mesh turned by 180 degrees: plain map mean error 0.289, orient=True 0.0174.
+# Measured with the shipped weights (the 20-epoch 3a run) on this very mesh (2026-12-20,
+# torch 2.13 CPU, predict on the canonical mesh): mean error 0.0181, acc@0 34.6 %, acc@0.05
+# 95.0 %, acc@0.1 99.4 %; the bounds leave room for round-off differences between machines
+# (remesher, eigen-solver, BLAS). The same mesh turned by 180 degrees: plain map mean error
+# 0.293, orient=True 0.0182.
 MEAN_ERROR_BOUND = 0.025
 ACC_005_BOUND = 0.91
-# predict(refine="zoomout") measured on the same mesh: mean error 0.0169, acc@0.05 96.5 %,
+# predict(refine="zoomout") measured on the same mesh: mean error 0.0168, acc@0.05 96.4 %,
 # acc@0.1 99.9 % (the acc bounds lie above the plain map's figures, so the refinement must
 # help to pass).
 REFINED_MEAN_ERROR_BOUND = 0.021

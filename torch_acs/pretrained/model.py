@@ -146,8 +146,24 @@ class CorrespondenceModel(torch.nn.Module):
     def prepare(self, mesh: MeshLike) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
-        :func:`torch_acs.io.read_mesh`)."""
+        :func:`torch_acs.io.read_mesh`).
+
+        The pre-transform runs on the mesh's canonical representative
+        (:func:`torch_acs.geometry.canonical.canonical_mesh`): vertices at one
+        position welded, vertices and faces sorted, faces wound outward. The
+        isotropic remesher depends on the order of its input and the operators on
+        the winding sense, so without this a permuted vertex list, a file that
+        winds its triangles clockwise or one split at texture seams would get
+        another map. ``data.vertex_map [N]`` is the canonical vertex of each
+        vertex of ``mesh``. Vertices in no face get the map of their closest
+        surface point, with a :class:`~torch_acs.geometry.MeshWarning`.
+        """
+        import warnings
+
         from torch_acs.experiment import with_input
+        from torch_acs.geometry import MeshWarning
+        from torch_acs.geometry.canonical import canonical_mesh
+        from torch_acs.geometry.validation import describe_indices
 
         if not isinstance(mesh, Data):
             from torch_acs.io import read_mesh
@@ -166,9 +182,29 @@ class CorrespondenceModel(torch.nn.Module):
                     f"{required['valence_counts']}; this mesh has {found['vertices']} vertices, "
                     f"{found['faces']} faces, valences {found['valence_counts']}. For meshes of "
                     f"any connectivity use torch_acs.pretrained.faust_correspondence()")
-        data = Data(pos=mesh.pos.detach().to(torch.float32).cpu(), face=mesh.face.detach().cpu())
-        data = self.pre_transform(data)
-        return with_input(data, self.config.input)
+        pos = mesh.pos.detach().cpu()
+        if pos.dtype == torch.bfloat16:
+            raise TypeError("pos is bfloat16: its 8 significant bits round a body's coordinates "
+                            "to about 4 mm and merge neighbouring vertices; pass float32 or "
+                            "float64 positions")
+        canon = canonical_mesh(pos.numpy(), mesh.face.detach().cpu().numpy().T)
+        notes = []
+        if len(canon.isolated):
+            notes.append(f"{describe_indices(canon.isolated, 'vertices')} of the mesh are in no "
+                         f"(non-degenerate) face: each gets the map of its closest surface point")
+        if canon.dropped:
+            notes.append(f"{canon.dropped} faces of the mesh were left out (zero area, repeated, "
+                         f"or collapsed where seam vertices were welded)")
+        if canon.reoriented:
+            notes.append(f"{canon.reoriented} faces of the mesh were wound against their "
+                         f"neighbours and were reversed")
+        for note in notes:
+            warnings.warn(note, MeshWarning, stacklevel=3)
+        data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
+                    face=torch.from_numpy(canon.face.T.copy()))
+        data = with_input(self.pre_transform(data), self.config.input)
+        data.vertex_map = torch.from_numpy(canon.index)
+        return data
 
     @torch.no_grad()
     def scores(self, mesh: MeshLike) -> Tensor:
@@ -185,7 +221,7 @@ class CorrespondenceModel(torch.nn.Module):
         out = out.float()
         if getattr(data, "orig_index", None) is not None:
             out = to_original_vertices(out, data.orig_index, data.orig_bary)
-        return out.cpu()
+        return out.cpu()[data.vertex_map.cpu()]
 
     def predict(self, mesh: MeshLike, refine: Optional[str] = None,
                 reference: Optional[MeshLike] = None,
@@ -247,20 +283,36 @@ class CorrespondenceModel(torch.nn.Module):
             pred = self.scores(shape).argmax(dim=1)
         if refine is None:
             return pred
+        import numpy as np
+
+        from torch_acs.geometry.canonical import canonical_mesh
         from torch_acs.refine import laplacian_basis, zoomout
 
+        # refined on the canonical mesh too (seams welded, winding coherent and outward);
+        # copies of a welded vertex have the same map, so the assignment is consistent
+        canon = canonical_mesh(shape.pos.detach().cpu().double().numpy(),
+                               shape.face.detach().cpu().numpy().T)
+        start_map = np.zeros(len(canon.pos), dtype=np.int64)
+        start_map[canon.index] = pred.numpy()
+        # vertices in no face have no basis entries: they keep the network's map
+        keep = np.zeros(len(canon.pos), dtype=bool)
+        keep[canon.face.ravel()] = True
+        compact = np.cumsum(keep) - 1
+        pos, face = canon.pos[keep], compact[canon.face]
         ref_basis = self._reference_basis(reference)
-        basis = laplacian_basis(shape.pos.detach().cpu(), shape.face.detach().cpu(),
-                                ZOOMOUT_K[1], unit_area=True)
+        basis = laplacian_basis(pos, face, ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
         if refine == "zoomout":
-            return torch.from_numpy(zoomout(pred.numpy(), basis, ref_basis, start, end, step))
-        from torch_acs.refine import symmetric_zoomout
+            out = zoomout(start_map[keep], basis, ref_basis, start, end, step)
+        else:
+            from torch_acs.refine import symmetric_zoomout
 
-        _, ref = self._reference(reference)
-        return torch.from_numpy(symmetric_zoomout(
-            pred.numpy(), shape.pos.detach().cpu(), shape.face.detach().cpu(), ref.pos, ref.face,
-            self._reference_symmetry(reference), basis, ref_basis, start, end, step))
+            _, ref = self._reference(reference)
+            out = symmetric_zoomout(start_map[keep], pos, face, ref.pos, ref.face,
+                                    self._reference_symmetry(reference), basis, ref_basis,
+                                    start, end, step)
+        start_map[keep] = out
+        return torch.from_numpy(start_map[canon.index])
 
     def oriented(self, mesh: MeshLike, reference: Optional[MeshLike] = None) -> Data:
         """A copy of ``mesh`` turned about the vertical axis so that its torso faces

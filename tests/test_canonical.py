@@ -1,0 +1,179 @@
+"""canonical_mesh: one representative per surface, whatever the vertex order, the
+winding sense or the seams of the file."""
+import numpy as np
+import pytest
+
+from torch_acs.geometry.canonical import canonical_mesh, signed_volume
+from torch_acs.geometry.primitives import torus
+
+NUM_MAJOR, NUM_MINOR = 30, 16
+
+
+@pytest.fixture(scope='module')
+def ring():
+    pos, face = torus(NUM_MAJOR, NUM_MINOR)
+    return pos, face, canonical_mesh(pos, face)
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a.pos, b.pos)
+    np.testing.assert_array_equal(a.face, b.face)
+
+
+def test_output_is_the_input_surface(ring):
+    pos, face, canon = ring
+    np.testing.assert_array_equal(canon.pos[canon.index], pos)
+    assert canon.welded == 0 and not canon.reversed and len(canon.isolated) == 0
+    # the same triangles, as oriented sets of input vertices
+    key = {tuple(np.roll(f, -int(np.argmin(f)))) for f in canon.index[face]}
+    assert key == {tuple(f) for f in canon.face}
+
+
+def test_vertex_face_and_corner_order_do_not_matter(ring):
+    pos, face, canon = ring
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(len(pos))
+    inverse = np.argsort(perm)
+    shuffled = inverse[face][rng.permutation(len(face))]
+    shuffled = np.stack([np.roll(f, int(r)) for f, r in zip(shuffled, rng.integers(0, 3,
+                                                                                   len(face)))])
+    other = canonical_mesh(pos[perm], shuffled)
+    _same(other, canon)
+    np.testing.assert_array_equal(other.index, canon.index[perm])
+
+
+def test_inward_winding_is_turned_outward(ring):
+    pos, face, canon = ring
+    inward = canonical_mesh(pos, face[:, [0, 2, 1]])
+    assert inward.reversed
+    _same(inward, canon)
+    # a few faces wound against their neighbours are repaired as well
+    mixed = face.copy()
+    mixed[::7] = mixed[::7, ::-1]
+    _same(canonical_mesh(pos, mixed), canon)
+
+
+def test_signed_volume_of_closed_forms():
+    # unit cube, 12 outward triangles; the value is measured from the centroid
+    pos = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    face = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    assert signed_volume(pos, face) == pytest.approx(1.0, abs=1e-12)
+    assert signed_volume(pos + 5.0, face) == pytest.approx(1.0, abs=1e-12)
+    assert signed_volume(pos, face[:, ::-1]) == pytest.approx(-1.0, abs=1e-12)
+    # torus: 2 pi^2 R r^2, approached by the inscribed polyhedron from below
+    tpos, tface = torus(200, 100, 1.0, 0.4)
+    exact = 2 * np.pi ** 2 * 1.0 * 0.4 ** 2
+    assert 0.995 * exact < signed_volume(tpos, tface) < exact
+
+
+def _split_seam(pos, face):
+    """The torus cut open along its vertex ring j = 0 (a texture seam): the faces on
+    the j = NUM_MINOR - 1 side use copies of those vertices."""
+    j = np.arange(len(pos)) % NUM_MINOR
+    seam = np.flatnonzero(j == 0)
+    copy = np.full(len(pos), -1)
+    copy[seam] = len(pos) + np.arange(len(seam))
+    side = (j[face] == NUM_MINOR - 1).any(axis=1)
+    split = face.copy()
+    rows = split[side]
+    split[side] = np.where(copy[rows] >= 0, copy[rows], rows)
+    return np.concatenate([pos, pos[seam]]), split, len(seam)
+
+
+def test_seam_copies_are_welded(ring):
+    pos, face, canon = ring
+    split_pos, split_face, n_seam = _split_seam(pos, face)
+    welded = canonical_mesh(split_pos, split_face)
+    assert welded.welded == n_seam
+    _same(welded, canon)
+    np.testing.assert_array_equal(welded.index[len(pos):], welded.index[np.flatnonzero(
+        np.arange(len(pos)) % NUM_MINOR == 0)])
+
+
+def test_touching_parts_stay_apart(ring):
+    pos, face, _ = ring
+    # a second torus touching the first at one vertex: the shared position is inside
+    # both surfaces, so welding it would join them at a point
+    shift = pos[0] - pos[NUM_MINOR * (NUM_MAJOR // 2)]
+    both_pos = np.concatenate([pos, pos + shift])
+    both_pos[len(pos) + NUM_MINOR * (NUM_MAJOR // 2)] = pos[0]  # bitwise equal
+    both_face = np.concatenate([face, face + len(pos)])
+    out = canonical_mesh(both_pos, both_face)
+    assert out.welded == 0 and len(out.pos) == len(both_pos)
+    np.testing.assert_array_equal(out.pos[out.index], both_pos)
+    _check_permutations(both_pos, both_face, out)
+
+
+def _check_permutations(pos, face, canon, times=6):
+    rng = np.random.default_rng(1)
+    for _ in range(times):
+        perm = rng.permutation(len(pos))
+        other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))])
+        _same(other, canon)
+        np.testing.assert_array_equal(other.index, canon.index[perm])
+
+
+def test_no_welding_where_it_would_make_edges_non_manifold():
+    # three triangles on one edge (a, b), each with its own copies of a and b: welding
+    # them would put three faces on one edge, so all copies stay apart
+    a, b = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]
+    tips = [[0.5, 1.0, 0.0], [0.5, -0.5, 0.8], [0.5, -0.5, -0.8]]
+    pos = np.array([v for tip in tips for v in (a, b, tip)])
+    face = np.arange(9).reshape(3, 3)
+    out = canonical_mesh(pos, face)
+    assert out.welded == 0 and len(out.pos) == 9 and len(out.face) == 3
+    _check_permutations(pos, face, out)
+    # two of them alone: the copies of a and b are welded into one edge of two faces
+    two = canonical_mesh(pos[:6], face[:2])
+    assert two.welded == 2 and len(two.pos) == 4
+
+
+def test_every_component_is_turned_outward(ring):
+    pos, face, _ = ring
+    small = pos * 0.5 + np.array([5.0, 0.0, 0.0])
+    outward = canonical_mesh(np.concatenate([pos, small]), np.concatenate([face, face + len(pos)]))
+    mixed = canonical_mesh(np.concatenate([pos, small]),
+                           np.concatenate([face, face[:, [0, 2, 1]] + len(pos)]))
+    assert outward.reversed == 0 and mixed.reversed == 1
+    _same(mixed, outward)
+
+
+def test_flat_sheets_get_one_winding_either_way():
+    x, y = np.meshgrid(np.arange(9.0), np.arange(7.0), indexing='ij')
+    pos = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1) @ np.array(
+        [[0.6, 0.8, 0.0], [-0.8, 0.6, 0.0], [0.0, 0.0, 1.0]])  # a tilted plane
+    v = np.arange(63).reshape(9, 7)[:-1, :-1].ravel()
+    face = np.concatenate([np.stack([v, v + 7, v + 8], 1), np.stack([v, v + 8, v + 1], 1)])
+    _same(canonical_mesh(pos, face), canonical_mesh(pos, face[:, [0, 2, 1]]))
+
+
+def test_negative_zero_is_zero(ring):
+    pos, face, canon = ring
+    signed = pos.copy()
+    signed[signed == 0.0] = -0.0
+    assert np.signbit(signed).sum() > np.signbit(pos).sum()
+    out = canonical_mesh(signed, face)
+    _same(out, canon)
+    assert not np.signbit(out.pos[out.pos == 0.0]).any()
+
+
+def test_isolated_vertices_are_reported(ring):
+    pos, face, canon = ring
+    extra = np.concatenate([pos, [[5.0, 5.0, 5.0]]])
+    out = canonical_mesh(extra, face)
+    np.testing.assert_array_equal(out.isolated, [len(pos)])
+    np.testing.assert_array_equal(out.pos[out.index], extra)
+    np.testing.assert_array_equal(out.face, canon.face)  # (5, 5, 5) sorts last
+    # an unused copy of a surface vertex is welded to it, and so is not isolated
+    copy = canonical_mesh(np.concatenate([pos, pos[7:8]]), face)
+    assert copy.welded == 1 and len(copy.isolated) == 0
+    _same(copy, canon)
+
+
+def test_bad_input_is_refused():
+    pos, face = torus(8, 6)
+    with pytest.raises(ValueError, match='NaN'):
+        canonical_mesh(np.where(np.arange(len(pos))[:, None] == 3, np.nan, pos), face)
+    with pytest.raises(ValueError, match='outside'):
+        canonical_mesh(pos, face + 1)

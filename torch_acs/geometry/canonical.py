@@ -1,0 +1,172 @@
+"""One representative of a surface whatever the file made of it: coincident
+vertices welded, vertices and faces in a canonical order, faces wound outward.
+
+Steps that are exact on the surface (an isotropic remesher, or any other
+order-dependent algorithm, then sees the same input for every vertex order,
+seam splitting and winding sense of a file)."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .mesh import mesh_edges
+from .validation import check_mesh, clean_mesh
+
+#: A component whose enclosed volume is at most this fraction of its bounding box's
+#: volume is flat (or a thin open sheet): its winding sense is chosen by a rule on
+#: the sorted face array instead (:func:`canonical_mesh`).
+FLAT_VOLUME = 1e-9
+
+
+class CanonicalMesh(NamedTuple):
+    pos: np.ndarray    # [M, 3] the distinct positions, sorted (x, then y, then z)
+    face: np.ndarray   # [F', 3] coherently wound, outward, smallest index first, rows sorted
+    index: np.ndarray  # [N] int64: canonical vertex of each input vertex
+    welded: int        # input vertices merged into another one at the same position
+    reversed: int      # components whose winding was turned to point outward
+    isolated: np.ndarray  # [K] input vertices in no kept face
+    dropped: int       # input faces dropped (zero area, repeated, or collapsed by welding)
+    reoriented: int    # faces reversed because they disagreed with their neighbours
+
+
+def signed_volume(pos: np.ndarray, face: np.ndarray) -> float:
+    """Volume enclosed by the triangles ``face [F, 3]`` (positive when they are wound
+    counter-clockwise seen from outside), measured from the centroid of the vertices
+    they use, so that an open surface gets the value of its cone from there."""
+    used = np.unique(face)
+    p = pos - pos[used].mean(axis=0)
+    a, b, c = p[face[:, 0]], p[face[:, 1]], p[face[:, 2]]
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def face_components(face: np.ndarray, num_nodes: int) -> np.ndarray:
+    """``[F]`` component label of each face (faces sharing an edge are connected)."""
+    _, face_edge, _ = mesh_edges(face, num_nodes)
+    f = len(face)
+    rows = np.repeat(np.arange(f), 3)
+    graph = sp.csr_matrix((np.ones(3 * f), (rows, f + face_edge.ravel())),
+                          shape=(f + int(face_edge.max()) + 1,) * 2)
+    return connected_components(graph, directed=False)[1][:f]
+
+
+def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
+    """The canonical representative of the mesh ``pos [N, 3]``, ``face [F, 3]``.
+
+    * vertices at one position (``-0.0`` and ``0.0`` alike) become one
+      (exporters split a surface at texture or normal seams that way), which
+      turns such seams back into interior edges. Only copies that are all on
+      the boundary are welded (and vertices in no face into any copy):
+      coincident vertices inside the surface belong to parts that touch, and
+      stay apart; no vertex is welded if welding would add non-manifold edges;
+    * the vertices are sorted by position, copies that stay apart by the
+      positions of their lowest and highest neighbours; the faces by their
+      (rotated) rows:
+      a permutation of the input's vertices or faces gives the same output;
+    * faces that collapse when vertices are welded, zero-area and repeated
+      faces are dropped, the rest wound coherently (:func:`clean_mesh`, without
+      warnings: ``dropped`` and ``reoriented`` count them for the caller), and
+      every connected component whose enclosed volume
+      (:func:`signed_volume`) is negative is reversed, so that normals point
+      outward whichever way the file wound them. A flat component (volume at
+      most :data:`FLAT_VOLUME` of its bounding box) gets whichever of its two
+      windings has the lexicographically smaller sorted face array. (The
+      inner wall of a hollow solid is turned outward as well: nesting is not
+      looked at.)
+
+    ``pos`` and ``face`` are checked by :func:`check_mesh` (float64 / int64 out).
+    ``index`` maps the input vertices to the output ones: a per-vertex value
+    ``v [M, ...]`` computed on the output belongs to the input's vertices as
+    ``v[index]``.
+    """
+    pos, face = check_mesh(pos, face)
+    pos = pos + 0.0  # -0.0 -> 0.0
+    edges, _, count = mesh_edges(face, len(pos))
+    by_position = np.lexsort(pos.T[::-1])
+    first = np.ones(len(pos), dtype=bool)
+    first[1:] = (pos[by_position[1:]] != pos[by_position[:-1]]).any(axis=1)
+    place = np.empty(len(pos), dtype=np.int64)
+    place[by_position] = np.cumsum(first) - 1  # rank of the position, equal for copies
+    # copies that may stay apart are told apart by their lowest and highest neighbours
+    low = np.full(len(pos), np.iinfo(np.int64).max)
+    high = np.full(len(pos), -1, dtype=np.int64)
+    for a, b in ((0, 1), (1, 0)):
+        np.minimum.at(low, edges[:, a], place[edges[:, b]])
+        np.maximum.at(high, edges[:, a], place[edges[:, b]])
+    order = np.lexsort((high, low, place))
+    p = pos[order]
+    new_position = np.ones(len(p), dtype=bool)
+    new_position[1:] = place[order[1:]] != place[order[:-1]]
+    group = np.cumsum(new_position) - 1
+    # A seam's copies lie on the boundary of the split surface; coincident vertices
+    # inside the surface are parts that touch, and stay apart. Vertices in no face
+    # join any copy.
+    used = np.zeros(len(pos), dtype=bool)
+    used[face.ravel()] = True
+    inside = used.copy()
+    inside[edges[count == 1].ravel()] = False
+    size = group[-1] + 1 if len(p) else 0
+    n_inside = np.bincount(group, weights=inside[order], minlength=size)
+    n_used = np.bincount(group, weights=used[order], minlength=size)
+    weld = (n_inside == 0) | (n_used == 1)
+    f, unique, index = _relabel(face, p, order, new_position | ~weld[group])
+    if len(unique) < len(pos) and _nonmanifold(f, len(unique)) > _nonmanifold(face, len(pos)):
+        f, unique, index = _relabel(face, p, order, np.ones(len(p), dtype=bool))
+    reoriented = reversed_components = 0
+    if len(f):
+        clean = clean_mesh(unique, _sorted_faces(f), warn=False)
+        f, reoriented = clean.face, int(clean.flipped.sum())
+    if len(f):
+        f, reversed_components = _outward(unique, f)
+    isolated = np.ones(len(unique), dtype=bool)
+    isolated[f.ravel()] = False
+    return CanonicalMesh(unique, np.ascontiguousarray(f), index, len(pos) - len(unique),
+                         reversed_components, np.flatnonzero(isolated[index]),
+                         len(face) - len(f), reoriented)
+
+
+def _outward(pos: np.ndarray, face: np.ndarray):
+    """``face`` with every component wound outward (see :func:`canonical_mesh`),
+    sorted, and the number of components reversed."""
+    label = face_components(face, len(pos))
+    out, reversed_components = [], 0
+    for c in range(int(label.max()) + 1):
+        part = face[label == c]
+        used = pos[np.unique(part)]
+        box = float(np.prod(used.max(axis=0) - used.min(axis=0)))
+        volume = signed_volume(pos, part)
+        if abs(volume) > FLAT_VOLUME * box:
+            flip = volume < 0
+        else:
+            ahead, back = _sorted_faces(part).ravel(), _sorted_faces(part[:, [0, 2, 1]]).ravel()
+            diff = np.flatnonzero(ahead != back)
+            flip = bool(len(diff)) and back[diff[0]] < ahead[diff[0]]
+        reversed_components += int(flip)
+        out.append(part[:, [0, 2, 1]] if flip else part)
+    return _sorted_faces(np.concatenate(out)), reversed_components
+
+
+def _nonmanifold(face: np.ndarray, num_nodes: int) -> int:
+    """Number of edges of ``face [F, 3]`` in more than two faces."""
+    return int((mesh_edges(face, num_nodes)[2] > 2).sum()) if len(face) else 0
+
+
+def _relabel(face, sorted_pos, order, starts):
+    """Faces, positions and input-to-output map when the sorted vertices
+    ``sorted_pos = pos[order]`` merge into runs that begin where ``starts``."""
+    cid = np.cumsum(starts) - 1
+    index = np.empty(len(order), dtype=np.int64)
+    index[order] = cid
+    f = index[face] if len(face) else face
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    return f, sorted_pos[starts], index
+
+
+def _sorted_faces(face: np.ndarray) -> np.ndarray:
+    """Every face rotated to start at its smallest vertex (the winding is kept), rows
+    sorted."""
+    shift = np.argmin(face, axis=1)
+    face = face[np.arange(len(face))[:, None], (shift[:, None] + np.arange(3)) % 3]
+    return face[np.lexsort(face.T[::-1])]
