@@ -128,7 +128,8 @@ def test_symmetric_zoomout_undoes_a_whole_mirror_image(blob):
     out, info = symmetric_zoomout(pred, q_pos, q_face, pos, face, sym, q_basis, basis, 10, 60,
                                   5, return_info=True)
     assert np.mean(out == perm) > 0.9
-    assert info['reversed_fraction'] > 0.9 and 'mirrored as a whole' in info['kept']
+    assert info['zoomout_reversed_fraction'] > 0.9 and 'mirrored as a whole' in info['kept']
+    assert info['reversed_fraction'] < 0.1
 
 
 def test_symmetric_zoomout_from_a_half_mirrored_map(blob):
@@ -168,29 +169,42 @@ def test_symmetric_zoomout_keeps_a_right_map_and_checks_input(blob):
     assert 'inconsistent winding' in info['fallback']
 
 
-@requires_faust_r
-def test_swapped_legs_of_a_sideways_faust_r_pose_are_undone():
-    """FAUST_r tr_reg_088 (turned sideways) and the committed map of the 3b network
-    (README, remeshing table): plain ZoomOut keeps its legs swapped; the symmetric
-    version finds the right map."""
+@pytest.fixture(scope='module')
+def faust_r_3b():
+    """The FAUST_r template with its geodesics, basis and symmetry, and a loader of the
+    committed maps of the 3b network (README, remeshing table) for named test shapes."""
     from benchmarks.refine import _split_predictions, load_shapes
     from torch_acs.metrics import GeodesicDistances, princeton_scores
 
     names, preds, targets = _split_predictions(np.load(
         REPO / 'results' / 'remesh' / 'r3b_30_hks_s0_predictions.npz'))
-    k = names.index('tr_reg_088')
-    (mesh,), ref = load_shapes('faust_r', 'test', ['tr_reg_088'])
-    keep = targets[k] >= 0
+    _, ref = load_shapes('faust_r', 'test', names[:1])
     geodesic = GeodesicDistances(ref.pos, ref.face, progress=False)
-    basis = laplacian_basis(mesh.pos, mesh.face, 80, unit_area=True)
     ref_basis = laplacian_basis(ref.pos, ref.face, 80, unit_area=True)
-
-    def error(p):
-        return princeton_scores(p[keep], targets[k][keep], geodesic)['mean_error']
-
-    plain = zoomout(preds[k], basis, ref_basis)
     sym = reflective_symmetry(ref.pos, ref.face, k=80)
-    out, info = symmetric_zoomout(preds[k], mesh.pos, mesh.face, ref.pos, ref.face, sym, basis,
+
+    def shape(name):
+        k = names.index(name)
+        (mesh,), _ = load_shapes('faust_r', 'test', [name])
+        keep = targets[k] >= 0
+
+        def error(p):
+            return princeton_scores(p[keep], targets[k][keep], geodesic)['mean_error']
+
+        basis = laplacian_basis(mesh.pos, mesh.face, 80, unit_area=True)
+        return mesh, preds[k], basis, error
+
+    return {'ref': ref, 'ref_basis': ref_basis, 'sym': sym, 'shape': shape}
+
+
+@requires_faust_r
+def test_swapped_legs_of_a_sideways_faust_r_pose_are_undone(faust_r_3b):
+    """FAUST_r tr_reg_088 (turned sideways) and the committed map of the 3b network:
+    plain ZoomOut keeps its legs swapped; the symmetric version finds the right map."""
+    ref, ref_basis, sym = faust_r_3b['ref'], faust_r_3b['ref_basis'], faust_r_3b['sym']
+    mesh, pred, basis, error = faust_r_3b['shape']('tr_reg_088')
+    plain = zoomout(pred, basis, ref_basis)
+    out, info = symmetric_zoomout(pred, mesh.pos, mesh.face, ref.pos, ref.face, sym, basis,
                                   ref_basis, return_info=True)
     # measured: raw 0.226, ZoomOut 0.146, symmetric ZoomOut 0.020 (2026-12-18)
     assert error(plain) > 0.1
@@ -198,3 +212,23 @@ def test_swapped_legs_of_a_sideways_faust_r_pose_are_undone():
     assert info['kept'].startswith('repair')
     assert map_dirichlet_energy(mesh.pos, mesh.face, ref.pos, out) < \
         map_dirichlet_energy(mesh.pos, mesh.face, ref.pos, plain)
+
+
+@requires_faust_r
+def test_a_whole_body_mirror_image_of_a_real_map_is_undone(faust_r_3b):
+    """The committed 3b map of FAUST_r tr_reg_083 sent through the template's symmetry
+    (left and right swapped everywhere, a smooth map): plain ZoomOut keeps it; the
+    symmetric version mirrors it back and ends where it ends from the network's map."""
+    ref, ref_basis, sym = faust_r_3b['ref'], faust_r_3b['ref_basis'], faust_r_3b['sym']
+    mesh, pred, basis, error = faust_r_3b['shape']('tr_reg_083')
+    mirrored = sym[pred]
+    plain = zoomout(mirrored, basis, ref_basis)
+    out, info = symmetric_zoomout(mirrored, mesh.pos, mesh.face, ref.pos, ref.face, sym, basis,
+                                  ref_basis, return_info=True)
+    # measured (2026-12-20): plain ZoomOut 0.567, symmetric 0.0188 (0.0185 from the
+    # network's map itself); before the whole mirror was undone ahead of the repairs
+    # (without a ZoomOut after it), 0.025 in Euclidean terms against 0.023
+    assert error(plain) > 0.2
+    assert info['zoomout_reversed_fraction'] > 0.5 and 'mirrored as a whole' in info['kept']
+    assert info['reversed_fraction'] < 0.2
+    assert error(out) < 0.03, info

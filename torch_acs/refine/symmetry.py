@@ -28,6 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from torch_acs.geometry.canonical import signed_volume
 from torch_acs.geometry.mesh import face_normals, mesh_edges, vertex_masses, vertex_normals
 from torch_acs.refine.zoomout import (BasisLike, _as_numpy, _faces_rows,
                                       laplacian_basis, zoomout)
@@ -62,9 +63,7 @@ def consistently_oriented(face, num_nodes: Optional[int] = None) -> bool:
 
 def _outward_sign(pos: np.ndarray, face: np.ndarray) -> float:
     """+1 if the faces wind with outward normals (positive signed volume), else -1."""
-    p = pos[face] - pos.mean(0)
-    volume = np.einsum('ij,ij->i', p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
-    return 1.0 if volume >= 0 else -1.0
+    return 1.0 if signed_volume(pos, face) >= 0 else -1.0
 
 
 def _vertex_normals(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
@@ -231,16 +230,18 @@ def symmetric_zoomout(pred, pos, face, ref_pos, ref_face, symmetry,
                       return_info: bool = False):
     r"""ZoomOut that undoes mirrored parts of the map (see the module docstring).
 
-    1. ``best`` = ZoomOut of ``pred``.
+    1. ``best`` = ZoomOut of ``pred``. If most of its image area is reversed
+       (:func:`reversed_fraction` > 0.5: the whole map is a mirror image, which
+       tears nothing and so has no higher energy), ``best`` = ZoomOut of
+       ``symmetry[best]``.
     2. Up to ``rounds`` times: the vertices around which ``best`` reverses
        orientation (:func:`orientation_reversed`) are sent through the
        reference's symmetry (``pred[i] -> symmetry[pred[i]]``), the result is
        refined by ZoomOut, and it replaces ``best`` if its Dirichlet energy
        (:func:`map_dirichlet_energy`) is lower; otherwise, or when no vertex is
        reversed, stop.
-    3. If most of the image area of ``best`` is reversed (:func:`reversed_fraction`
-       > 0.5: the whole map is a mirror image, which tears nothing), the whole
-       map goes through the symmetry.
+    3. Should ``best`` still be reversed over most of its image area, it is
+       mirrored and refined once more as in step 1.
 
     Args:
         pred (array): ``[N]`` reference vertex per mesh vertex (the network's map).
@@ -283,8 +284,21 @@ def symmetric_zoomout(pred, pos, face, ref_pos, ref_face, symmetry,
         info['fallback'] = 'inconsistent winding: plain ZoomOut'
         return (best, info) if return_info else best
     ref_normals = _vertex_normals(ref_pos, ref_face)
+
+    def reversed_area(p):
+        return reversed_fraction(pos, face, ref_pos, ref_face, p, _ref_normals=ref_normals)
+
+    def unmirror(p, fraction, label):
+        if fraction <= 0.5:
+            return p
+        info['kept'] = f"{info['kept']}, {label}"
+        return refine(symmetry[p])
+
+    info['zoomout_reversed_fraction'] = reversed_area(best)
+    best = unmirror(best, info['zoomout_reversed_fraction'], 'mirrored as a whole')
+    first = '' if info['kept'] == 'zoomout' else 'mirrored as a whole, '
     energy = map_dirichlet_energy(pos, face, ref_pos, best)
-    tried: List[Dict[str, float]] = [{'candidate': 'zoomout', 'energy': energy}]
+    tried: List[Dict[str, float]] = [{'candidate': info['kept'], 'energy': energy}]
     for r in range(rounds):
         flip = orientation_reversed(pos, face, ref_pos, ref_face, best, rings,
                                     _ref_normals=ref_normals)
@@ -299,11 +313,8 @@ def symmetric_zoomout(pred, pos, face, ref_pos, ref_face, symmetry,
         if not cand_energy < energy:
             break
         best, energy = candidate, cand_energy
-        info['kept'] = f'repair {r + 1}'
-    mirrored = reversed_fraction(pos, face, ref_pos, ref_face, best, _ref_normals=ref_normals)
-    info['reversed_fraction'] = mirrored
-    if mirrored > 0.5:
-        best = symmetry[best]
-        info['kept'] = f"{info['kept']}, mirrored as a whole"
+        info['kept'] = f'{first}repair {r + 1}'
+    best = unmirror(best, reversed_area(best), 'then mirrored as a whole')
+    info['reversed_fraction'] = reversed_area(best)
     info['tried'] = tried
     return (best, info) if return_info else best
