@@ -129,6 +129,58 @@ def test_no_welding_where_it_would_make_edges_non_manifold():
     assert two.welded == 2 and len(two.pos) == 4
 
 
+def test_copies_with_equal_extreme_neighbours_are_ordered_by_their_neighbourhood():
+    # two closed tetrahedra glued along a face, each with its own copies of that face's
+    # vertices (copies inside both parts: they stay apart). The copies of u and of w have
+    # the same lowest and highest neighbours; only their whole neighbourhoods (apex A or
+    # B) tell them apart, and the output must not depend on the input order.
+    u, v, w = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+    apex_a, apex_b = [0.2, 0.2, 1.0], [0.2, 0.2, -1.0]
+    pos = np.array([u, v, w, apex_a, u, v, w, apex_b])
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    face = np.concatenate([tet, tet[:, [0, 2, 1]] + 4])
+    out = canonical_mesh(pos, face)
+    assert out.welded == 0 and len(out.pos) == 8 and out.reversed == 0
+    _check_permutations(pos, face, out, times=20)
+    # one surface given twice (a symmetry that keeps every position): either copy may
+    # come first, the output is the same
+    twice = np.concatenate([tet, tet + 4])
+    pos2 = np.array([u, v, w, apex_a] * 2)
+    ref = canonical_mesh(pos2, twice)
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        perm = rng.permutation(8)
+        other = canonical_mesh(pos2[perm], np.argsort(perm)[twice][rng.permutation(8)])
+        _same(other, ref)
+        np.testing.assert_array_equal(other.pos[other.index], pos2[perm])
+
+
+def test_zero_area_faces_do_not_hide_a_seam(ring):
+    # a seam whose two sides are joined by a strip of zero-area faces (a "zipper"): they
+    # are dropped before the boundary is looked at, and the seam is welded
+    pos, face, canon = ring
+    split_pos, split_face, n_seam = _split_seam(pos, face)
+    seam = np.flatnonzero(np.arange(len(pos)) % NUM_MINOR == 0)
+    copy = len(pos) + np.arange(len(seam))
+    a, b, ca, cb = seam, np.roll(seam, -1), copy, np.roll(copy, -1)
+    zipper = np.concatenate([np.stack([a, b, ca], 1), np.stack([b, cb, ca], 1)])
+    out = canonical_mesh(split_pos, np.concatenate([split_face, zipper, split_face[:5]]))
+    assert out.welded == n_seam and out.dropped == len(zipper) + 5
+    _same(out, canon)
+
+
+def test_unused_copies_join_even_where_seams_stay_apart():
+    # the three-triangle fan of the test above, plus a copy of a tip in no face: the fan's
+    # copies stay apart, the unused copy still joins its tip and is not isolated
+    a, b = [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]
+    tips = [[0.5, 1.0, 0.0], [0.5, -0.5, 0.8], [0.5, -0.5, -0.8]]
+    pos = np.array([v for tip in tips for v in (a, b, tip)] + [tips[0]])
+    face = np.arange(9).reshape(3, 3)
+    out = canonical_mesh(pos, face)
+    assert out.welded == 1 and len(out.pos) == 9 and len(out.isolated) == 0
+    assert out.index[9] == out.index[2]
+
+
 def test_every_component_is_turned_outward(ring):
     pos, face, _ = ring
     small = pos * 0.5 + np.array([5.0, 0.0, 0.0])

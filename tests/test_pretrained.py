@@ -125,6 +125,31 @@ def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen, geodesic):
     assert abs(math.remainder(back + math.pi, 2 * math.pi)) < math.radians(25), back
 
 
+def _split_at_seam(pos, face):
+    """The surface cut along a thin slab across x (as exporters split it at texture
+    seams): the slab's vertices get copies, used by the faces on one side.
+    ``(pos, face, source)``, ``source`` the vertex of the input each vertex copies."""
+    x = pos[:, 0]
+    seam = torch.nonzero((x - x.median()).abs() < 0.01 * (x.max() - x.min())).ravel()
+    copy = torch.full((len(pos),), -1, dtype=torch.long)
+    copy[seam] = len(pos) + torch.arange(len(seam))
+    side = pos[face].mean(0)[:, 0] > x.median()
+    split = face.clone()
+    split[:, side] = torch.where(copy[face[:, side]] >= 0, copy[face[:, side]], face[:, side])
+    assert len(seam) > 10 and int((copy[face[:, side]] >= 0).sum()) > 10
+    return torch.cat([pos, pos[seam]]), split, torch.cat([torch.arange(len(pos)), seam])
+
+
+def _disguised(mesh, seed=4):
+    """``mesh`` split at a seam, its vertices and faces shuffled and wound the other
+    way: ``(Data, source)``, ``source`` the vertex of ``mesh`` each vertex copies."""
+    pos, face, source = _split_at_seam(mesh.pos, mesh.face)
+    rng = np.random.default_rng(seed)
+    perm = torch.from_numpy(rng.permutation(len(pos)))
+    face = torch.argsort(perm)[face][[0, 2, 1]][:, torch.from_numpy(rng.permutation(face.size(1)))]
+    return Data(pos=pos[perm], face=face), source[perm]
+
+
 def test_orient_auto_keeps_the_less_torn_map(model, unseen, template, geodesic):
     """orient='auto' returns whichever of the two maps (as given, turned to face
     like the template) tears fewer edges: on the mesh turned backwards that is
@@ -143,6 +168,10 @@ def test_orient_auto_keeps_the_less_torn_map(model, unseen, template, geodesic):
     assert tears[1] < tears[0]
     assert torch.equal(auto, oriented)
     assert princeton_curve(auto, truth, geodesic)["mean_error"] < MEAN_ERROR_BOUND
+    # the turn and the choice are made on the canonical mesh: a seam-split, shuffled,
+    # inward-wound copy of the file gets the same map
+    disguised, source = _disguised(turned)
+    assert torch.equal(model.predict(disguised, orient="auto"), auto[source])
     # on the mesh as given both maps agree closely; auto returns one of them
     given = model.predict(mesh, orient="auto")
     assert torch.equal(given, model.predict(mesh)) or torch.equal(
@@ -177,26 +206,16 @@ def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):
     assert torch.equal(model.predict(Data(pos=pos[perm], face=shuffled)), base[perm])
     assert torch.equal(model.predict(Data(pos=pos, face=face[[0, 2, 1]])), base)
     # seam: the vertices of a thin slab get copies, used by the faces on one side
-    x = pos[:, 0]
-    seam = torch.nonzero((x - x.median()).abs() < 0.01 * (x.max() - x.min())).ravel()
-    copy = torch.full((mesh.num_nodes,), -1, dtype=torch.long)
-    copy[seam] = mesh.num_nodes + torch.arange(len(seam))
-    side = pos[face].mean(0)[:, 0] > x.median()
-    split = face.clone()
-    split[:, side] = torch.where(copy[face[:, side]] >= 0, copy[face[:, side]], face[:, side])
-    assert len(seam) > 10 and int((copy[face[:, side]] >= 0).sum()) > 10
-    split_pos = torch.cat([pos, pos[seam]])
+    split_pos, split, source = _split_at_seam(pos, face)
     out = model.predict(Data(pos=split_pos, face=split))
-    assert torch.equal(out[:mesh.num_nodes], base)
-    assert torch.equal(out[mesh.num_nodes:], base[seam])
+    assert torch.equal(out, base[source])
     # refinement runs on the canonical mesh as well (a cut surface would change ZoomOut's
     # basis); a vertex in no face is named in a warning and keeps the network's map
     refined = model.predict(mesh, refine="zoomout")
     far = torch.tensor([[5.0, 5.0, 5.0]])
     with pytest.warns(UserWarning, match=r"vertices: \[%d\] of the mesh are in no" % len(split_pos)):
         out = model.predict(Data(pos=torch.cat([split_pos, far]), face=split), refine="zoomout")
-    assert torch.equal(out[:mesh.num_nodes], refined)
-    assert torch.equal(out[mesh.num_nodes:-1], refined[seam])
+    assert torch.equal(out[:-1], refined[source])
     with pytest.raises(TypeError, match="bfloat16"):
         model.prepare(Data(pos=pos.to(torch.bfloat16), face=face))
 

@@ -12,17 +12,22 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .mesh import mesh_edges
-from .validation import check_mesh, clean_mesh
+from .mesh import face_areas, mesh_edges
+from .validation import DEGENERATE_AREA_TOL, check_mesh, clean_mesh
 
 #: A component whose enclosed volume is at most this fraction of its bounding box's
 #: volume is flat (or a thin open sheet): its winding sense is chosen by a rule on
 #: the sorted face array instead (:func:`canonical_mesh`).
 FLAT_VOLUME = 1e-9
 
+#: Tied coincident vertices that refinement cannot tell apart are told apart one
+#: at a time (:func:`_copy_ranks`) at most this many times; further ties keep the
+#: input order.
+MAX_INDIVIDUALISED = 64
+
 
 class CanonicalMesh(NamedTuple):
-    pos: np.ndarray    # [M, 3] the distinct positions, sorted (x, then y, then z)
+    pos: np.ndarray    # [M, 3] positions sorted (x, then y, then z); copies that stay apart repeated
     face: np.ndarray   # [F', 3] coherently wound, outward, smallest index first, rows sorted
     index: np.ndarray  # [N] int64: canonical vertex of each input vertex
     welded: int        # input vertices merged into another one at the same position
@@ -61,12 +66,14 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
       the boundary are welded (and vertices in no face into any copy):
       coincident vertices inside the surface belong to parts that touch, and
       stay apart; no vertex is welded if welding would add non-manifold edges;
-    * the vertices are sorted by position, copies that stay apart by the
-      positions of their lowest and highest neighbours; the faces by their
-      (rotated) rows:
-      a permutation of the input's vertices or faces gives the same output;
-    * faces that collapse when vertices are welded, zero-area and repeated
-      faces are dropped, the rest wound coherently (:func:`clean_mesh`, without
+    * the vertices are sorted by position, copies that stay apart by their
+      neighbourhoods (:func:`_copy_ranks`); the faces by their (rotated) rows:
+      a permutation of the input's vertices or faces gives the same output
+      (copies that stay apart and cannot be told apart even so, more than
+      :data:`MAX_INDIVIDUALISED` times, keep their input order);
+    * zero-area and repeated faces are dropped first (they would hide where
+      the boundary runs), faces that collapse when vertices are welded after,
+      the rest wound coherently (:func:`clean_mesh`, without
       warnings: ``dropped`` and ``reoriented`` count them for the caller), and
       every connected component whose enclosed volume
       (:func:`signed_volume`) is negative is reversed, so that normals point
@@ -83,19 +90,15 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     """
     pos, face = check_mesh(pos, face)
     pos = pos + 0.0  # -0.0 -> 0.0
+    num_input_faces = len(face)
+    face = _proper_faces(pos, face)
     edges, _, count = mesh_edges(face, len(pos))
     by_position = np.lexsort(pos.T[::-1])
     first = np.ones(len(pos), dtype=bool)
     first[1:] = (pos[by_position[1:]] != pos[by_position[:-1]]).any(axis=1)
     place = np.empty(len(pos), dtype=np.int64)
     place[by_position] = np.cumsum(first) - 1  # rank of the position, equal for copies
-    # copies that may stay apart are told apart by their lowest and highest neighbours
-    low = np.full(len(pos), np.iinfo(np.int64).max)
-    high = np.full(len(pos), -1, dtype=np.int64)
-    for a, b in ((0, 1), (1, 0)):
-        np.minimum.at(low, edges[:, a], place[edges[:, b]])
-        np.maximum.at(high, edges[:, a], place[edges[:, b]])
-    order = np.lexsort((high, low, place))
+    order = np.lexsort((_copy_ranks(place, edges), place))
     p = pos[order]
     new_position = np.ones(len(p), dtype=bool)
     new_position[1:] = place[order[1:]] != place[order[:-1]]
@@ -113,7 +116,8 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     weld = (n_inside == 0) | (n_used == 1)
     f, unique, index = _relabel(face, p, order, new_position | ~weld[group])
     if len(unique) < len(pos) and _nonmanifold(f, len(unique)) > _nonmanifold(face, len(pos)):
-        f, unique, index = _relabel(face, p, order, np.ones(len(p), dtype=bool))
+        # no seam welded; vertices in no face still join a copy
+        f, unique, index = _relabel(face, p, order, new_position | ~(n_used <= 1)[group])
     reoriented = reversed_components = 0
     if len(f):
         clean = clean_mesh(unique, _sorted_faces(f), warn=False)
@@ -124,7 +128,94 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     isolated[f.ravel()] = False
     return CanonicalMesh(unique, np.ascontiguousarray(f), index, len(pos) - len(unique),
                          reversed_components, np.flatnonzero(isolated[index]),
-                         len(face) - len(f), reoriented)
+                         num_input_faces - len(f), reoriented)
+
+
+def _proper_faces(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """``face`` without zero-area faces (:func:`clean_mesh`'s tolerance) and without
+    repeats of a vertex triple (the first one kept): both kinds would count as
+    neighbours across a seam's boundary edges, before :func:`clean_mesh` drops them."""
+    if not len(face):
+        return face
+    area = face_areas(pos, face)
+    face = face[area > DEGENERATE_AREA_TOL * area.mean()]
+    _, first = np.unique(np.sort(face, axis=1), axis=0, return_index=True)
+    return face[np.sort(first)]
+
+
+def _mix(x: np.ndarray, seed: int) -> np.ndarray:
+    """A 64-bit hash of each entry of the uint64 array ``x`` (splitmix64)."""
+    z = x + np.uint64(seed * 0x9E3779B97F4A7C15 % 2 ** 64)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def _copy_ranks(place: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """``[N]`` rank of every vertex among the vertices at its position (``place``:
+    rank of the position; 0 for a vertex alone there).
+
+    Colour refinement: a vertex's colour is (place, rank); the copies at one
+    position are ranked by their colour, then by the multiset of their
+    neighbours' colours (two independent 64-bit hashes of it), until no rank
+    splits further. Copies still tied are symmetric as far as refinement sees:
+    the one that comes first in the input gets the lower rank and refinement
+    runs again, up to :data:`MAX_INDIVIDUALISED` times. Where the tie is a
+    symmetry of the mesh that keeps positions (a surface given twice), either
+    choice gives the same output."""
+    n = len(place)
+    rank = np.zeros(n, dtype=np.int64)
+    shared = np.bincount(place)[place] > 1
+    if not shared.any():
+        return rank
+    copies = np.flatnonzero(shared)
+    width = np.uint64(int(np.bincount(place).max()))
+    src = np.concatenate([edges[:, 0], edges[:, 1]])
+    dst = np.concatenate([edges[:, 1], edges[:, 0]])
+
+    def cells(r):
+        key = np.lexsort((r[copies], place[copies]))
+        c, pc, rc = copies[key], place[copies][key], r[copies][key]
+        tied = (pc[1:] == pc[:-1]) & (rc[1:] == rc[:-1])
+        return c, pc, tied
+
+    def refine(r):
+        while True:
+            colour = place.astype(np.uint64) * width + r.astype(np.uint64)
+            h1 = np.zeros(n, dtype=np.uint64)
+            h2 = np.zeros(n, dtype=np.uint64)
+            np.add.at(h1, src, _mix(colour[dst], 1))
+            np.add.at(h2, src, _mix(colour[dst], 2))
+            key = np.lexsort((h2[copies], h1[copies], r[copies], place[copies]))
+            c, pc = copies[key], place[copies][key]
+            same_place = np.r_[False, pc[1:] == pc[:-1]]
+            same_key = same_place & np.r_[False, (r[c][1:] == r[c][:-1])
+                                          & (h1[c][1:] == h1[c][:-1])
+                                          & (h2[c][1:] == h2[c][:-1])]
+            step = (~same_key).astype(np.int64)
+            start = np.flatnonzero(~same_place)
+            # rank within the position: distinct keys before this one at the same place
+            total = np.cumsum(step) - 1
+            base = np.repeat(total[start], np.diff(np.r_[start, len(c)]))
+            new = r.copy()
+            new[c] = total - base
+            if np.array_equal(new, r):
+                return r
+            r = new
+
+    rank = refine(rank)
+    for _ in range(MAX_INDIVIDUALISED):
+        c, pc, tied = cells(rank)
+        if not tied.any():
+            break
+        at = int(np.flatnonzero(tied)[0])  # c[at] and c[at + 1] tie: the cell's first two
+        cell = (place == pc[at]) & (rank == rank[c[at]])
+        chosen = int(np.flatnonzero(cell)[0])  # first in the input among the tied
+        later = (place == pc[at]) & ((rank > rank[c[at]]) | cell)
+        rank = rank + later.astype(np.int64)
+        rank[chosen] -= 1
+        rank = refine(rank)
+    return rank
 
 
 def _outward(pos: np.ndarray, face: np.ndarray):

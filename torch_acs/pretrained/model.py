@@ -158,16 +158,26 @@ class CorrespondenceModel(torch.nn.Module):
         vertex of ``mesh``. Vertices in no face get the map of their closest
         surface point, with a :class:`~torch_acs.geometry.MeshWarning`.
         """
+        from torch_acs.experiment import with_input
+
+        canon = self._canonical(mesh)
+        data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
+                    face=torch.from_numpy(canon.face.T.copy()))
+        data = with_input(self.pre_transform(data), self.config.input)
+        data.vertex_map = torch.from_numpy(canon.index)
+        return data
+
+    def _canonical(self, mesh: MeshLike):
+        """:func:`~torch_acs.geometry.canonical.canonical_mesh` of ``mesh``, after
+        the checks of :meth:`prepare`, with its warnings."""
         import warnings
 
-        from torch_acs.experiment import with_input
         from torch_acs.geometry import MeshWarning
         from torch_acs.geometry.canonical import canonical_mesh
         from torch_acs.geometry.validation import describe_indices
 
         if not isinstance(mesh, Data):
-            from torch_acs.io import read_mesh
-            mesh = read_mesh(mesh)
+            mesh = _read(mesh)
         if getattr(mesh, "pos", None) is None or getattr(mesh, "face", None) is None:
             raise ValueError("predict needs a triangle mesh: data.pos [N, 3] and data.face "
                              "[3, F]")
@@ -199,12 +209,19 @@ class CorrespondenceModel(torch.nn.Module):
             notes.append(f"{canon.reoriented} faces of the mesh were wound against their "
                          f"neighbours and were reversed")
         for note in notes:
-            warnings.warn(note, MeshWarning, stacklevel=3)
-        data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
-                    face=torch.from_numpy(canon.face.T.copy()))
-        data = with_input(self.pre_transform(data), self.config.input)
-        data.vertex_map = torch.from_numpy(canon.index)
-        return data
+            warnings.warn(note, MeshWarning, stacklevel=4)
+        return canon
+
+    def _canonical_shape(self, mesh: MeshLike):
+        """``(shape, index)``: the canonical mesh of ``mesh`` as a ``Data`` (``pos`` in
+        the dtype given, exact: its positions are the input's) and the canonical
+        vertex of each input vertex."""
+        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        canon = self._canonical(shape)
+        dtype = shape.pos.dtype if shape.pos.dtype.is_floating_point else torch.float64
+        return (Data(pos=torch.from_numpy(canon.pos).to(dtype),
+                     face=torch.from_numpy(canon.face.T.copy())),
+                torch.from_numpy(canon.index))
 
     @torch.no_grad()
     def scores(self, mesh: MeshLike) -> Tensor:
@@ -270,35 +287,33 @@ class CorrespondenceModel(torch.nn.Module):
                              f"{refine!r}")
         if orient not in (False, True, "auto"):
             raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
-        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        # Every step (the turn, the choice of "auto", the refinement) works on the
+        # canonical mesh (seams welded, winding coherent and outward), and the map is
+        # handed back to the vertices as given at the end.
+        shape, index = self._canonical_shape(mesh)
         if orient == "auto":
             _, ref = self._reference(reference)
-            candidates = (shape, self.oriented(shape, reference))
+            candidates = (shape, self._oriented(shape, reference))
             maps = [self.scores(c).argmax(dim=1) for c in candidates]
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
             if orient:
-                shape = self.oriented(shape, reference)
+                shape = self._oriented(shape, reference)
             pred = self.scores(shape).argmax(dim=1)
         if refine is None:
-            return pred
+            return pred[index]
         import numpy as np
 
-        from torch_acs.geometry.canonical import canonical_mesh
         from torch_acs.refine import laplacian_basis, zoomout
 
-        # refined on the canonical mesh too (seams welded, winding coherent and outward);
-        # copies of a welded vertex have the same map, so the assignment is consistent
-        canon = canonical_mesh(shape.pos.detach().cpu().double().numpy(),
-                               shape.face.detach().cpu().numpy().T)
-        start_map = np.zeros(len(canon.pos), dtype=np.int64)
-        start_map[canon.index] = pred.numpy()
+        start_map = pred.numpy().copy()
         # vertices in no face have no basis entries: they keep the network's map
-        keep = np.zeros(len(canon.pos), dtype=bool)
-        keep[canon.face.ravel()] = True
+        face_c = shape.face.numpy().T
+        keep = np.zeros(shape.num_nodes, dtype=bool)
+        keep[face_c.ravel()] = True
         compact = np.cumsum(keep) - 1
-        pos, face = canon.pos[keep], compact[canon.face]
+        pos, face = shape.pos.double().numpy()[keep], compact[face_c]
         ref_basis = self._reference_basis(reference)
         basis = laplacian_basis(pos, face, ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
@@ -312,16 +327,25 @@ class CorrespondenceModel(torch.nn.Module):
                                     self._reference_symmetry(reference), basis, ref_basis,
                                     start, end, step)
         start_map[keep] = out
-        return torch.from_numpy(start_map[canon.index])
+        return torch.from_numpy(start_map)[index]
 
     def oriented(self, mesh: MeshLike, reference: Optional[MeshLike] = None) -> Data:
         """A copy of ``mesh`` turned about the vertical axis so that its torso faces
         like the reference's (the first passes of ``predict(orient=True)``), with
         the turn (radians) in its ``yaw``; the mesh itself (``yaw = 0``) when no
-        start maps at least 10 vertices to the torso."""
+        start maps at least 10 vertices to the torso. The turn is found on the
+        canonical mesh (:meth:`prepare`), so seam copies of a vertex count once."""
+        shape = mesh if isinstance(mesh, Data) else _read(mesh)
+        yaw = self._oriented(self._canonical_shape(shape)[0], reference).yaw
+        out = Data(pos=rotate_about_y(shape.pos.detach().cpu(), yaw) if yaw else shape.pos,
+                   face=shape.face)
+        out.yaw = yaw
+        return out
+
+    def _oriented(self, shape: Data, reference: Optional[MeshLike]) -> Data:
+        """:meth:`oriented` for a canonical ``shape``."""
         import math
 
-        shape = mesh if isinstance(mesh, Data) else _read(mesh)
         _, ref = self._reference(reference)
         mask = torso_mask(ref.pos)
         pos = shape.pos.detach().cpu()
