@@ -1,7 +1,7 @@
 """The shipped FAUST model on test shapes turned about the vertical axis.
 
-    python -m benchmarks orientation --dataset faust_r --yaw 0 90 180 --zoomout-of orient \\
-        --zoomout-yaw 0 --out results/remesh/orientation.json
+    python -m benchmarks orientation --dataset faust_r --yaw 0 90 180 --zoomout-of raw orient \\
+        --zoomout-yaw 0 180 --out results/remesh/orientation_auto.json
 
 For every test shape of ``--dataset`` (a registered dataset whose reference is
 the FAUST template: ``faust_r``, ``faust``) and every angle of ``--yaw``
