@@ -155,6 +155,25 @@ def test_copies_with_equal_extreme_neighbours_are_ordered_by_their_neighbourhood
         np.testing.assert_array_equal(other.pos[other.index], pos2[perm])
 
 
+def test_vertices_in_no_face_do_not_use_up_the_tie_breaks():
+    # a surface given twice needs one tie broken; 80 pairs of coincident vertices in no
+    # face (more than MAX_INDIVIDUALISED) must not take that turn away
+    from torch_acs.geometry.canonical import MAX_INDIVIDUALISED
+
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    shell = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.2, 1.0]])
+    loose = np.repeat(-1.0 - np.arange(80.0)[:, None] * np.ones(3), 2, axis=0)
+    assert len(loose) // 2 > MAX_INDIVIDUALISED
+    pos = np.concatenate([loose, shell, shell])
+    face = np.concatenate([tet, tet + 4]) + len(loose)
+    ref = canonical_mesh(pos, face)
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        perm = rng.permutation(len(pos))
+        other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))])
+        _same(other, ref)
+
+
 def test_zero_area_faces_do_not_hide_a_seam(ring):
     # a seam whose two sides are joined by a strip of zero-area faces (a "zipper"): they
     # are dropped before the boundary is looked at, and the seam is welded

@@ -213,8 +213,10 @@ def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):
     # basis); a vertex in no face is named in a warning and keeps the network's map
     refined = model.predict(mesh, refine="zoomout")
     far = torch.tensor([[5.0, 5.0, 5.0]])
-    with pytest.warns(UserWarning, match=r"vertices: \[%d\] of the mesh are in no" % len(split_pos)):
+    with pytest.warns(UserWarning, match=r"vertices: \[%d\] of the mesh are in no" % len(split_pos)) \
+            as record:
         out = model.predict(Data(pos=torch.cat([split_pos, far]), face=split), refine="zoomout")
+    assert sum("in no" in str(w.message) for w in record) == 1  # once, about the mesh as given
     assert torch.equal(out[:-1], refined[source])
     with pytest.raises(TypeError, match="bfloat16"):
         model.prepare(Data(pos=pos.to(torch.bfloat16), face=face))

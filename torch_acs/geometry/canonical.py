@@ -98,7 +98,9 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     first[1:] = (pos[by_position[1:]] != pos[by_position[:-1]]).any(axis=1)
     place = np.empty(len(pos), dtype=np.int64)
     place[by_position] = np.cumsum(first) - 1  # rank of the position, equal for copies
-    order = np.lexsort((_copy_ranks(place, edges), place))
+    used = np.zeros(len(pos), dtype=bool)
+    used[face.ravel()] = True
+    order = np.lexsort((_copy_ranks(place, edges, used), place))
     p = pos[order]
     new_position = np.ones(len(p), dtype=bool)
     new_position[1:] = place[order[1:]] != place[order[:-1]]
@@ -106,8 +108,6 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     # A seam's copies lie on the boundary of the split surface; coincident vertices
     # inside the surface are parts that touch, and stay apart. Vertices in no face
     # join any copy.
-    used = np.zeros(len(pos), dtype=bool)
-    used[face.ravel()] = True
     inside = used.copy()
     inside[edges[count == 1].ravel()] = False
     size = group[-1] + 1 if len(p) else 0
@@ -151,9 +151,11 @@ def _mix(x: np.ndarray, seed: int) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def _copy_ranks(place: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def _copy_ranks(place: np.ndarray, edges: np.ndarray, used: np.ndarray) -> np.ndarray:
     """``[N]`` rank of every vertex among the vertices at its position (``place``:
-    rank of the position; 0 for a vertex alone there).
+    rank of the position; 0 for a vertex alone there; vertices in no face,
+    ``~used``, rank after all others at their position: their order changes
+    nothing in the output).
 
     Colour refinement: a vertex's colour is (place, rank); the copies at one
     position are ranked by their colour, then by the multiset of their
@@ -162,14 +164,22 @@ def _copy_ranks(place: np.ndarray, edges: np.ndarray) -> np.ndarray:
     the one that comes first in the input gets the lower rank and refinement
     runs again, up to :data:`MAX_INDIVIDUALISED` times. Where the tie is a
     symmetry of the mesh that keeps positions (a surface given twice), either
-    choice gives the same output."""
+    choice gives the same output. Each round costs a pass over the edges, and
+    after a tie is broken the split spreads one ring per round: a whole mesh
+    given twice costs about its diameter in edges times that (a 10k-vertex
+    torus twice: 0.2 s; a thin 20k-vertex one: 7 s); meshes without unwelded
+    copies skip all of it."""
     n = len(place)
     rank = np.zeros(n, dtype=np.int64)
-    shared = np.bincount(place)[place] > 1
+    rank[~used] = n
+    if not used.any():
+        return rank
+    per_place = np.bincount(place[used], minlength=int(place.max()) + 1)
+    shared = used & (per_place[place] > 1)
     if not shared.any():
         return rank
     copies = np.flatnonzero(shared)
-    width = np.uint64(int(np.bincount(place).max()))
+    width = np.uint64(int(per_place.max()))
     src = np.concatenate([edges[:, 0], edges[:, 1]])
     dst = np.concatenate([edges[:, 1], edges[:, 0]])
 

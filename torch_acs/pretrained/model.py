@@ -143,7 +143,7 @@ class CorrespondenceModel(torch.nn.Module):
         """Number of reference vertices the network predicts."""
         return int(self.info["num_classes"])
 
-    def prepare(self, mesh: MeshLike) -> Data:
+    def prepare(self, mesh: MeshLike, _warn: bool = True) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
         :func:`torch_acs.io.read_mesh`).
@@ -160,16 +160,17 @@ class CorrespondenceModel(torch.nn.Module):
         """
         from torch_acs.experiment import with_input
 
-        canon = self._canonical(mesh)
+        canon = self._canonical(mesh, _warn)
         data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
                     face=torch.from_numpy(canon.face.T.copy()))
         data = with_input(self.pre_transform(data), self.config.input)
         data.vertex_map = torch.from_numpy(canon.index)
         return data
 
-    def _canonical(self, mesh: MeshLike):
+    def _canonical(self, mesh: MeshLike, warn: bool = True):
         """:func:`~torch_acs.geometry.canonical.canonical_mesh` of ``mesh``, after
-        the checks of :meth:`prepare`, with its warnings."""
+        the checks of :meth:`prepare`, with its warnings (unless ``warn=False``:
+        :meth:`predict` warns once, about the mesh as given)."""
         import warnings
 
         from torch_acs.geometry import MeshWarning
@@ -208,7 +209,7 @@ class CorrespondenceModel(torch.nn.Module):
         if canon.reoriented:
             notes.append(f"{canon.reoriented} faces of the mesh were wound against their "
                          f"neighbours and were reversed")
-        for note in notes:
+        for note in notes if warn else ():
             warnings.warn(note, MeshWarning, stacklevel=4)
         return canon
 
@@ -223,12 +224,15 @@ class CorrespondenceModel(torch.nn.Module):
                      face=torch.from_numpy(canon.face.T.copy())),
                 torch.from_numpy(canon.index))
 
-    @torch.no_grad()
     def scores(self, mesh: MeshLike) -> Tensor:
         """Class scores ``[N, num_classes]`` on the vertices of ``mesh`` as given."""
+        return self._scores(mesh, warn=True)
+
+    @torch.no_grad()
+    def _scores(self, mesh: MeshLike, warn: bool) -> Tensor:
         from torch_acs.transforms.remesh import to_original_vertices
 
-        data = self.prepare(mesh)
+        data = self.prepare(mesh, _warn=warn)
         device = next(self.net.parameters()).device
         self.net.eval()
         from torch_acs.experiment.training import autocast
@@ -294,13 +298,13 @@ class CorrespondenceModel(torch.nn.Module):
         if orient == "auto":
             _, ref = self._reference(reference)
             candidates = (shape, self._oriented(shape, reference))
-            maps = [self.scores(c).argmax(dim=1) for c in candidates]
+            maps = [self._scores(c, warn=False).argmax(dim=1) for c in candidates]
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
             if orient:
                 shape = self._oriented(shape, reference)
-            pred = self.scores(shape).argmax(dim=1)
+            pred = self._scores(shape, warn=False).argmax(dim=1)
         if refine is None:
             return pred[index]
         import numpy as np
@@ -337,8 +341,10 @@ class CorrespondenceModel(torch.nn.Module):
         canonical mesh (:meth:`prepare`), so seam copies of a vertex count once."""
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
         yaw = self._oriented(self._canonical_shape(shape)[0], reference).yaw
-        out = Data(pos=rotate_about_y(shape.pos.detach().cpu(), yaw) if yaw else shape.pos,
-                   face=shape.face)
+        pos = shape.pos.detach().cpu()
+        if not pos.dtype.is_floating_point:
+            pos = pos.double()
+        out = Data(pos=rotate_about_y(pos, yaw) if yaw else shape.pos, face=shape.face)
         out.yaw = yaw
         return out
 
@@ -352,7 +358,7 @@ class CorrespondenceModel(torch.nn.Module):
         best = None
         for start in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
             turned = rotate_about_y(pos, start)
-            pred = self.scores(Data(pos=turned, face=shape.face)).argmax(dim=1)
+            pred = self._scores(Data(pos=turned, face=shape.face), warn=False).argmax(dim=1)
             if int(mask[pred].sum()) < 10:
                 continue
             angle = yaw_to_reference(turned, ref.pos, pred, mask)
