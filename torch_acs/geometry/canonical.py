@@ -12,8 +12,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .mesh import face_areas, mesh_edges
-from .validation import DEGENERATE_AREA_TOL, check_mesh, clean_mesh
+from .mesh import mesh_edges
+from .validation import check_mesh, clean_mesh
 
 #: A component whose enclosed volume is at most this fraction of its bounding box's
 #: volume is flat (or a thin open sheet): its winding sense is chosen by a rule on
@@ -91,8 +91,10 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     pos, face = check_mesh(pos, face)
     pos = pos + 0.0  # -0.0 -> 0.0
     num_input_faces = len(face)
-    face = _proper_faces(pos, face)
-    edges, _, count = mesh_edges(face, len(pos))
+    # zero-area and repeated faces go first: they would count as neighbours across a
+    # seam's boundary edges
+    proper = clean_mesh(pos, face, reorient=False, warn=False)
+    face, edges, count = proper.face, proper.topology.edges, proper.topology.count
     by_position = np.lexsort(pos.T[::-1])
     first = np.ones(len(pos), dtype=bool)
     first[1:] = (pos[by_position[1:]] != pos[by_position[:-1]]).any(axis=1)
@@ -129,18 +131,6 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     return CanonicalMesh(unique, np.ascontiguousarray(f), index, len(pos) - len(unique),
                          reversed_components, np.flatnonzero(isolated[index]),
                          num_input_faces - len(f), reoriented)
-
-
-def _proper_faces(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """``face`` without zero-area faces (:func:`clean_mesh`'s tolerance) and without
-    repeats of a vertex triple (the first one kept): both kinds would count as
-    neighbours across a seam's boundary edges, before :func:`clean_mesh` drops them."""
-    if not len(face):
-        return face
-    area = face_areas(pos, face)
-    face = face[area > DEGENERATE_AREA_TOL * area.mean()]
-    _, first = np.unique(np.sort(face, axis=1), axis=0, return_index=True)
-    return face[np.sort(first)]
 
 
 def _mix(x: np.ndarray, seed: int) -> np.ndarray:
