@@ -188,6 +188,19 @@ def test_zero_area_faces_do_not_hide_a_seam(ring):
     _same(out, canon)
 
 
+def test_zero_area_is_judged_at_the_precision_of_the_positions():
+    # a vertex put a third of the way along an edge, its zero-area closing face beside the
+    # two halves of the split face: rounded to float32 the face has an area of ~1e-8 of the
+    # mean, dropped as zero within that rounding; the same values as float64 keep it
+    pos, face = torus(NUM_MAJOR, NUM_MINOR)
+    a, b, c = face[0]
+    m = len(pos)
+    pos = np.concatenate([pos, [pos[a] + (pos[b] - pos[a]) / 3.0]]).astype(np.float32)
+    face = np.concatenate([face[1:], [[a, m, c], [m, b, c], [b, m, a]]])
+    assert canonical_mesh(pos, face).dropped == 1
+    assert canonical_mesh(pos.astype(np.float64), face).dropped == 0
+
+
 def test_unused_copies_join_even_where_seams_stay_apart():
     # the three-triangle fan of the test above, plus a copy of a tip in no face: the fan's
     # copies stay apart, the unused copy still joins its tip and is not isolated
@@ -248,3 +261,4 @@ def test_bad_input_is_refused():
         canonical_mesh(np.where(np.arange(len(pos))[:, None] == 3, np.nan, pos), face)
     with pytest.raises(ValueError, match='outside'):
         canonical_mesh(pos, face + 1)
+

@@ -290,6 +290,99 @@ def test_near_zero_needle_becomes_degenerate():
     assert_spectrum(op, pos2, face2)
 
 
+def sliver_on_edge(pos, face, f=0, t=1.0 / 3.0):
+    """``pos``, ``face`` with a vertex inserted on the edge ``a-b`` of face ``f = (a, b, c)``
+    at ``a + t (b - a)``: that face split in two, and the zero-area face ``(b, m, a)``
+    (last) closing the edge, as exporters leave where they removed a T-junction."""
+    a, b, c = face[f]
+    m = len(pos)
+    point = pos[a] + t * (pos[b] - pos[a])
+    faces = np.concatenate([np.delete(face, f, 0), [[a, m, c], [m, b, c], [b, m, a]]])
+    return np.concatenate([pos, [point]]), faces
+
+
+def test_sliver_left_by_rounding_to_float32_is_a_zero_area_face():
+    # In float64 the inserted vertex lies on the edge to 1e-16: the closing face is
+    # dropped by the relative tolerance. Rounded to float32 it is off the edge by ~1e-8
+    # and the face has an area of ~1e-7 of the mean (far above DEGENERATE_AREA_TOL),
+    # with cotangent weights of ~1e7 that would swamp the operator; its area is within
+    # what the rounding can make of a zero-area face, so it is dropped too.
+    pos, face = bumpy(2)
+    pos, face = sliver_on_edge(pos, face, f=7)
+    low = pos.astype(np.float32)
+    from torch_acs.geometry.mesh import face_areas
+
+    area = face_areas(low.astype(np.float64), face)
+    assert 1e-9 < area[-1] / area.mean() < 1e-5  # the test's premise
+    op, msgs = mesh_warnings(albo_operators, low, face, num_angles=2)
+    last = len(face) - 1
+    assert any(f"1 zero-area faces: [{last}]" in m and "rounding" in m for m in msgs), msgs
+    ref = albo_operators(low.astype(np.float64), face[:-1], num_angles=2)
+    np.testing.assert_array_equal(op.lambda_max, ref.lambda_max)
+    np.testing.assert_array_equal(op.index, ref.index)
+    np.testing.assert_array_equal(op.weight, ref.weight)
+    # the same values read as float64 measurements are a (thin) face and stay
+    kept, msgs = mesh_warnings(albo_operators, low.astype(np.float64), face, num_angles=2)
+    assert not any("zero-area" in m for m in msgs)
+    # and so would the float32 sliver without the rounding rule: the operator it spoils
+    old = albo_operators(low, face, num_angles=2, roundoff=0.0)
+    assert np.abs(old.lambda_max - ref.lambda_max).max() > 0.3
+    # principal directions and the transform judge it the same way
+    with pytest.warns(MeshWarning, match="rounding"):
+        principal_directions(low, face)
+    data = ALBOTransform(num_angles=2)(as_data(low, face))
+    expected = ALBOTransform(num_angles=2)(as_data(low.astype(np.float64), face[:-1]))
+    torch.testing.assert_close(data.albo_weight, expected.albo_weight.float())
+
+
+def test_degenerate_faces_bound_rounding_of_exactly_degenerate_faces():
+    from torch_acs.geometry.mesh import face_areas
+    from torch_acs.geometry.validation import degenerate_faces, unit_roundoff
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 2000, 3)) * rng.uniform(0.01, 100.0, size=(2, 2000, 1))
+    t = rng.uniform(-0.5, 1.5, size=(2000, 1))
+    offset = rng.normal(size=(2000, 1, 3)) * 100.0
+    exact = np.stack([a, b, a + t * (b - a)], 1) + offset   # collinear up to float64 rounding
+    # equilateral triangles of side 1-2 near the origin, turned at random: in float16 as
+    # in float32 their areas are far above what rounding can change
+    turn = np.linalg.qr(rng.normal(size=(2000, 3, 3)))[0]
+    unit = np.array([[1.0, 0, 0], [-0.5, 0.75 ** 0.5, 0], [-0.5, -0.75 ** 0.5, 0]]) / 3 ** 0.5
+    proper = (np.einsum("fij,vj->fvi", turn, unit) * rng.uniform(1, 2, size=(2000, 1, 1))
+              + offset / 20)
+    face = np.arange(6000).reshape(-1, 3)
+    for dtype in (np.float16, np.float32):
+        u = unit_roundoff(dtype)
+        for corners, expected in ((exact, True), (proper, False)):
+            pos = corners.astype(dtype).astype(np.float64).reshape(-1, 3)
+            flags = degenerate_faces(pos, face, face_areas(pos, face), 0.0, u)
+            assert flags.all() if expected else not flags.any(), (dtype, expected, flags.mean())
+    assert unit_roundoff(np.int32) == 0.0 and unit_roundoff(torch.float32) == 2.0 ** -24
+    assert unit_roundoff(torch.bfloat16) == 2.0 ** -8
+
+
+def test_faust_registration_in_float32_keeps_every_face(faust0):
+    from torch_acs.geometry.mesh import face_areas
+    from torch_acs.geometry.validation import degenerate_faces, unit_roundoff
+
+    pos, face = faust0  # the file stores float32 coordinates
+    pos64 = pos.astype(np.float32).astype(np.float64)
+    flags = degenerate_faces(pos64, face, face_areas(pos64, face), 1e-10,
+                             unit_roundoff(np.float32))
+    assert not flags.any()
+
+
+def test_all_faces_degenerate_after_rounding_are_refused():
+    pos = np.array([[0.0], [1.3], [2.9], [4.1]]) * [1, 1 / 3, 0.1] + [0.7, -0.2, 0.05]
+    face = np.array([[0, 1, 2], [1, 2, 3]])
+    low = as_data(pos, face)
+    from torch_acs.geometry.mesh import face_areas
+
+    assert face_areas(low.pos.double().numpy(), face).all()  # not exactly zero as stored
+    with pytest.raises(ValueError, match="all 2 faces of data.face have zero area.*float32"):
+        ALBOTransform(num_angles=2)(low)
+
+
 # -------------------------------------------------------------------- boundaries
 
 def test_open_cylinder_and_disk_are_finite_with_unit_spectrum():

@@ -30,7 +30,7 @@ from .curvature import DIRECTIONS, direction_confidence, principal_directions
 from .mesh import (SYM3_LOWER, cross3, directed_pattern, dot3, face_normals, norm3, pattern_csr,
                    sym3_eigh_lower)
 from .validation import (MeshWarning, check_finite_operator, check_mesh, clean_mesh,
-                         describe_indices, log_ramp, normalize_scale)
+                         describe_indices, log_ramp, normalize_scale, positions_roundoff)
 
 
 class ALBO(NamedTuple):
@@ -363,7 +363,7 @@ def single_threaded_blas():
 
 def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
                    num_angles: int = 8, curvature_smoothing: int = 10,
-                   directions: str = "robust", theta=None) -> ALBO:
+                   directions: str = "robust", theta=None, roundoff=None) -> ALBO:
     """All ``num_angles`` normalised ALBOs of one mesh, on a shared pattern.
 
     Args:
@@ -376,6 +376,10 @@ def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
         directions: ``'robust'`` or ``'released'`` (see
             :func:`torch_acs.geometry.principal_directions`).
         theta: optional ``[H]`` angles overriding ``h pi / num_angles``.
+        roundoff: unit roundoff of the coordinates as measured (default: that
+            of ``pos``'s dtype, :func:`~torch_acs.geometry.validation.unit_roundoff`):
+            a face whose area rounding could have made of zero is dropped as
+            zero-area (:func:`~torch_acs.geometry.validation.degenerate_faces`).
 
     The mesh is validated and cleaned first
     (:func:`torch_acs.geometry.validation.check_mesh`, which raises on
@@ -418,9 +422,11 @@ def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
         if not np.isfinite(theta).all():
             raise ValueError("theta must be finite")
     num_angles = len(theta)
+    if roundoff is None:
+        roundoff = positions_roundoff(pos)
     pos, face = check_mesh(pos, face)
     pos = normalize_scale(pos)
-    clean = clean_mesh(pos, face)
+    clean = clean_mesh(pos, face, roundoff=roundoff)
     face, area, active = clean.face, clean.area, clean.active
     num_nodes = len(pos)
     edges, face_edge = clean.topology.edges, clean.topology.face_edge

@@ -13,7 +13,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .mesh import mesh_edges
-from .validation import check_mesh, clean_mesh
+from .validation import check_mesh, clean_mesh, positions_roundoff
 
 #: A component whose enclosed volume is at most this fraction of its bounding box's
 #: volume is flat (or a thin open sheet): its winding sense is chosen by a rule on
@@ -83,17 +83,20 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
       inner wall of a hollow solid is turned outward as well: nesting is not
       looked at.)
 
-    ``pos`` and ``face`` are checked by :func:`check_mesh` (float64 / int64 out).
+    ``pos`` and ``face`` are checked by :func:`check_mesh` (float64 / int64 out);
+    zero area is judged at the precision of ``pos``'s dtype as given
+    (:func:`~torch_acs.geometry.validation.degenerate_faces`).
     ``index`` maps the input vertices to the output ones: a per-vertex value
     ``v [M, ...]`` computed on the output belongs to the input's vertices as
     ``v[index]``.
     """
+    roundoff = positions_roundoff(pos)
     pos, face = check_mesh(pos, face)
     pos = pos + 0.0  # -0.0 -> 0.0
     num_input_faces = len(face)
     # zero-area and repeated faces go first: they would count as neighbours across a
     # seam's boundary edges
-    proper = clean_mesh(pos, face, reorient=False, warn=False)
+    proper = clean_mesh(pos, face, reorient=False, warn=False, roundoff=roundoff)
     face, edges, count = proper.face, proper.topology.edges, proper.topology.count
     by_position = np.lexsort(pos.T[::-1])
     first = np.ones(len(pos), dtype=bool)
@@ -122,7 +125,7 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
         f, unique, index = _relabel(face, p, order, new_position | ~(n_used <= 1)[group])
     reoriented = reversed_components = 0
     if len(f):
-        clean = clean_mesh(unique, _sorted_faces(f), warn=False)
+        clean = clean_mesh(unique, _sorted_faces(f), warn=False, roundoff=roundoff)
         f, reoriented = clean.face, int(clean.flipped.sum())
     if len(f):
         f, reversed_components = _outward(unique, f)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .mesh import (cross3, directed_pattern, mesh_edges, nonzero3, norm3, pattern_csr,
                    signed_dihedral_angles, sym3_eigh_lower, vertex_normals, SYM3_LOWER)
-from .validation import check_mesh, clean_mesh, log_ramp, normalize_scale
+from .validation import check_mesh, clean_mesh, log_ramp, normalize_scale, positions_roundoff
 
 DIRECTIONS = ("robust", "released")
 
@@ -47,9 +47,10 @@ def _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern):
     """``(pos, face, lower)``: the mesh as used (checked, rescaled and cleaned
     when ``validate``) and its tensors' lower triangles ``[N, 6]``."""
     if validate:
+        roundoff = positions_roundoff(pos)
         pos, face = check_mesh(pos, face)
         pos = normalize_scale(pos)
-        clean = clean_mesh(pos, face)
+        clean = clean_mesh(pos, face, roundoff=roundoff)
         face, topology, pattern = clean.face, clean.topology, None
     return pos, face, _tensor_lower(pos, face, smoothing, topology, pattern)
 

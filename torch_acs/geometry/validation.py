@@ -17,7 +17,12 @@ exception that names the problem and the first offending vertices or faces:
 :class:`MeshWarning` (filter it with
 ``warnings.simplefilter("ignore", MeshWarning)``):
 
-* zero-area faces (``area <= DEGENERATE_AREA_TOL * mean area``) are dropped;
+* zero-area faces are dropped: ``area <= DEGENERATE_AREA_TOL * mean area``,
+  or an area within what rounding the coordinates to the dtype they came in
+  could have made of a zero-area face (:func:`degenerate_faces`: a corner
+  meant to lie on an edge, stored in float32, leaves a sliver of area
+  ``~1e-7`` of the mean, whose cotangent weights would dominate the
+  operator);
 * repeated faces (the same three vertices, in any order) are dropped, the
   first copy is kept;
 * inconsistently oriented faces are flipped so that every orientable
@@ -141,6 +146,53 @@ def check_mesh(pos, face):
     return pos, face
 
 
+def unit_roundoff(dtype) -> float:
+    """The largest relative error of rounding a real number to ``dtype`` (a numpy or
+    torch dtype): half its machine epsilon; 0 for integer dtypes, whose values are
+    exact."""
+    try:
+        import torch
+
+        if isinstance(dtype, torch.dtype):
+            return 0.0 if not dtype.is_floating_point else float(torch.finfo(dtype).eps) / 2
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    dtype = np.dtype(dtype)
+    return float(np.finfo(dtype).eps) / 2 if dtype.kind == "f" else 0.0
+
+
+def positions_roundoff(pos) -> float:
+    """:func:`unit_roundoff` of the dtype of ``pos`` (a numpy array, a torch tensor
+    or a nested list) as given, before :func:`check_mesh` turns it into float64."""
+    dtype = getattr(pos, "dtype", None)
+    return unit_roundoff(dtype if dtype is not None else np.asarray(pos).dtype)
+
+
+def degenerate_faces(pos: np.ndarray, face: np.ndarray, area: np.ndarray,
+                     tol: float = DEGENERATE_AREA_TOL, roundoff: float = 0.0) -> np.ndarray:
+    r"""Bool ``[F]``: the faces that have no area to speak of.
+
+    A face is degenerate when its ``area`` is at most ``tol`` times the mean
+    area, or at most the change that rounding its corners' coordinates (with
+    unit roundoff ``roundoff``, see :func:`unit_roundoff`) can make to an
+    area: corner :math:`v` moves by at most
+    :math:`\varepsilon_v = \sqrt{3}\, u \max_i |p_{v,i}|`, which changes the
+    area by at most :math:`\varepsilon_v |e_v| / 2` (:math:`e_v` the edge
+    opposite :math:`v`), so a face with
+    :math:`A \le \frac12 \sum_v \varepsilon_v |e_v|` may be a zero-area face
+    (a vertex on an edge, three points on a line) as stored. ``pos`` may be
+    scaled by a power of two (:func:`normalize_scale`) first: the bound scales
+    with it.
+    """
+    degenerate = area <= tol * area.mean() if len(face) else np.zeros(0, dtype=bool)
+    if roundoff > 0 and len(face):
+        corner = pos[face]                                   # [F, 3, 3]
+        eps = np.sqrt(3.0) * roundoff * np.abs(corner).max(axis=2)          # [F, 3]
+        opposite = np.linalg.norm(corner[:, [2, 0, 1]] - corner[:, [1, 2, 0]], axis=2)
+        degenerate |= area <= 0.5 * (eps * opposite).sum(axis=1)
+    return degenerate
+
+
 def normalize_scale(pos: np.ndarray) -> np.ndarray:
     """``pos`` times a power of two bringing ``max |pos|`` near 1, if it is extreme.
 
@@ -241,10 +293,12 @@ def _orient(face: np.ndarray, area: np.ndarray, f_pair: np.ndarray, conflict: np
 
 
 def clean_mesh(pos: np.ndarray, face: np.ndarray, degenerate_tol: float = DEGENERATE_AREA_TOL,
-               reorient: bool = True, warn: bool = True) -> CleanMesh:
+               reorient: bool = True, warn: bool = True, roundoff: float = 0.0) -> CleanMesh:
     """Drop degenerate and repeated faces, orient coherently, find isolated vertices.
 
-    ``pos`` and ``face`` must have passed :func:`check_mesh`. Every repair is
+    ``pos`` and ``face`` must have passed :func:`check_mesh`; ``roundoff`` is the
+    unit roundoff of the dtype the positions came in (:func:`unit_roundoff`, as
+    :func:`check_mesh` returns float64), for :func:`degenerate_faces`. Every repair is
     reported with a :class:`MeshWarning` naming the first few faces or
     vertices concerned (unless ``warn=False``). A clean mesh costs a few
     vectorised passes (no sorting beyond the edge table, which the curvature
@@ -255,12 +309,14 @@ def clean_mesh(pos: np.ndarray, face: np.ndarray, degenerate_tol: float = DEGENE
     keep = np.ones(len(face), dtype=bool)
     topology = Topology(*mesh_edges(face, num_nodes))
     if len(face):
-        degenerate = area <= degenerate_tol * area.mean()
+        degenerate = degenerate_faces(pos, face, area, degenerate_tol, roundoff)
         if degenerate.any():
             keep &= ~degenerate
             if warn:
+                rounding = (f", or within the rounding of coordinates with unit roundoff "
+                            f"{roundoff:.3g}" if roundoff > 0 else "")
                 _warn(f"dropped {describe_indices(np.flatnonzero(degenerate), 'zero-area faces')}"
-                      f" (area <= {degenerate_tol:g} x mean area)")
+                      f" (area <= {degenerate_tol:g} x mean area{rounding})")
         # Repeated faces: the same vertex set twice (either orientation). Two
         # edges of a triangle fix it, so a 1-D key on its two smallest edge ids
         # finds them without sorting rows.
@@ -359,6 +415,6 @@ def check_finite_operator(weight: np.ndarray, index: np.ndarray):
 
 
 __all__ = ["MeshWarning", "DEGENERATE_AREA_TOL", "check_mesh", "clean_mesh", "CleanMesh",
-           "normalize_scale",
+           "normalize_scale", "unit_roundoff", "positions_roundoff", "degenerate_faces",
            "Topology", "orientation_conflicts", "log_ramp", "describe_indices",
            "check_finite_operator"]

@@ -12,7 +12,7 @@ from torch_geometric.transforms import BaseTransform
 
 from ..geometry.albo import albo_operators, check_albo_parameters
 from ..geometry.mesh import face_areas
-from ..geometry.validation import normalize_scale
+from ..geometry.validation import degenerate_faces, normalize_scale, unit_roundoff
 from ..utils.files import atomic_write
 
 
@@ -128,15 +128,20 @@ class ALBOTransform(BaseTransform):
                              "pos; set data.pos = data.pos.detach() first (the operators are "
                              "then constants for autograd)")
         pos_np = pos.detach().cpu().double().numpy()  # (numpy has no bfloat16)
+        # zero area is judged at the precision of data.pos (degenerate_faces)
+        roundoff = unit_roundoff(pos.dtype)
         face_np = face.detach().cpu().numpy().T.astype(np.int64)
         if len(face_np) and len(pos_np) and face_np.min() >= 0 and \
-                face_np.max() < len(pos_np) and \
-                not face_areas(normalize_scale(pos_np), face_np).any():
-            raise ValueError(f"ALBOTransform needs a triangle mesh, but all {len(face_np)} "
-                             f"faces of data.face have zero area (collinear or coincident "
-                             f"corners): there is no surface, and the operators would be "
-                             f"all zero")
-        index, weight = self._operators(pos_np, face_np)
+                face_np.max() < len(pos_np):
+            scaled = normalize_scale(pos_np)
+            if degenerate_faces(scaled, face_np, face_areas(scaled, face_np), 0.0,
+                                roundoff).all():
+                raise ValueError(f"ALBOTransform needs a triangle mesh, but all "
+                                 f"{len(face_np)} faces of data.face have zero area "
+                                 f"(collinear or coincident corners, at the precision of "
+                                 f"{pos.dtype}): there is no surface, and the operators "
+                                 f"would be all zero")
+        index, weight = self._operators(pos_np, face_np, roundoff)
         data.albo_index = torch.from_numpy(np.asarray(index)).to(device=pos.device,
                                                                  dtype=torch.long)
         data.albo_weight = torch.from_numpy(np.asarray(weight)).to(device=pos.device,
@@ -201,16 +206,17 @@ class ALBOTransform(BaseTransform):
                              f"(got {list(face.shape)}){hint}")
         return pos, face
 
-    def _compute(self, pos, face):
+    def _compute(self, pos, face, roundoff):
         op = albo_operators(pos, face, self.alpha, self.num_angles,
-                            self.curvature_smoothing, self.directions)
+                            self.curvature_smoothing, self.directions, roundoff=roundoff)
         return op.index, op.weight
 
-    def _operators(self, pos, face):
+    def _operators(self, pos, face, roundoff):
         if self.cache_dir is None:
-            return self._compute(pos, face)
+            return self._compute(pos, face, roundoff)
         key = hashlib.sha1()
         key.update(repr(self).encode())
+        key.update(f"roundoff={roundoff!r}".encode())
         for arr in (pos, face):
             key.update(str(arr.shape).encode())
             key.update(np.ascontiguousarray(arr).tobytes())
@@ -218,7 +224,7 @@ class ALBOTransform(BaseTransform):
         if os.path.exists(path):
             with np.load(path) as cached:
                 return cached["index"], cached["weight"]
-        index, weight = self._compute(pos, face)
+        index, weight = self._compute(pos, face, roundoff)
         atomic_write(Path(path), lambda f: np.savez(f, index=index, weight=weight))
         return index, weight
 
