@@ -157,6 +157,45 @@ def test_reference_as_data_cache_and_pre_transform(folder, tmp_path):
             != edited.processed_path)
 
 
+def test_read_options_reach_every_file_and_the_cache_key(tmp_path):
+    # a pyramid on a pentagon, written with the pentagon as one face: read_mesh refuses
+    # it unless polygons='fan', which the folder passes on to each file
+    root = tmp_path / 'pentagons'
+    root.mkdir()
+    ring = [[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 2 * np.pi, 6)[:5]]
+    pos = np.array(ring + [[0, 0, 1.0]])
+    lines = [f'v {x:.17g} {y:.17g} {z:.17g}' for x, y, z in pos] + ['f 5 4 3 2 1']
+    lines += [f'f {i + 1} {(i + 1) % 5 + 1} 6' for i in range(5)]
+    (root / 'pyramid.obj').write_text('\n'.join(lines) + '\n')
+    np.save(root / 'pyramid.labels.npy', np.arange(6) % 5)
+    with pytest.raises(ValueError, match='polygons'):
+        MeshCorrespondenceFolder(root, root / 'pyramid.obj', log=False,
+                                 processed_dir=tmp_path / 'cache')
+    fan = MeshCorrespondenceFolder(root, root / 'pyramid.obj', read_options={'polygons': 'fan'},
+                                   log=False, processed_dir=tmp_path / 'cache')
+    assert fan[0].face.shape == (3, 8) and fan.reference.face.shape == (3, 8)
+    np.testing.assert_array_equal(fan[0].y.numpy(), np.arange(6) % 5)
+    plain = MeshCorrespondenceFolder(folder_of_triangles(tmp_path), REF_DATA, log=False,
+                                     processed_dir=tmp_path / 'cache')
+    dropped = MeshCorrespondenceFolder(folder_of_triangles(tmp_path), REF_DATA, log=False,
+                                       read_options={'degenerate': 'drop'},
+                                       processed_dir=tmp_path / 'cache')
+    assert dropped.processed_path != plain.processed_path
+    with pytest.raises(ValueError, match=r"unknown read_mesh arguments \['colour'\]"):
+        MeshCorrespondenceFolder(root, root / 'pyramid.obj', read_options={'colour': 1})
+
+
+REF_DATA = Data(pos=torch.from_numpy(REF_POS), face=torch.from_numpy(REF_FACE.T.copy()))
+
+
+def folder_of_triangles(tmp_path):
+    root = tmp_path / 'triangles'
+    if not root.exists():
+        write_off(root / 'a.off', REF_POS, REF_FACE)
+        np.save(root / 'a.labels.npy', np.arange(5))
+    return root
+
+
 def test_folder_errors(tmp_path):
     root = tmp_path / 'empty'
     root.mkdir()

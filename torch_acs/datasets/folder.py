@@ -20,6 +20,10 @@ Splits = Union[PathLike, Mapping[str, Sequence[str]], Callable[[str], Optional[s
 
 LABEL_SUFFIXES = ('.labels.npy', '.labels.txt')
 MISSING_LABELS = ('error', 'identity')
+#: The arguments of :func:`~torch_acs.io.read_mesh` a folder dataset passes on: how
+#: polygons become triangles and what happens to degenerate faces (vertices, and so
+#: labels, stay as in the file either way).
+READ_OPTIONS = frozenset({'polygons', 'degenerate'})
 
 
 def read_labels(path: PathLike) -> np.ndarray:
@@ -95,6 +99,10 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
         split (str, optional): Which split to load, see above.
         splits (mapping, path or callable, optional): See above.
         missing_labels (str): ``'error'`` or ``'identity'``. (default: ``'error'``)
+        read_options (dict, optional): Keyword arguments of
+            :func:`~torch_acs.io.read_mesh` for every mesh file and a reference
+            file, e.g. ``{'polygons': 'fan'}`` for polygons of more than four
+            sides or ``{'degenerate': 'drop'}``; part of the cache key.
         transform, pre_transform, pre_filter, force_reload, processed_dir,
         log: As for :class:`~torch_acs.datasets.FAUST`.  The cache key also
             covers the reference geometry and a digest of the contents of
@@ -106,7 +114,8 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
 
     def __init__(self, root: PathLike, reference: Union[PathLike, Data],
                  split: Optional[str] = None, splits: Optional[Splits] = None,
-                 missing_labels: str = 'error', transform: Optional[Callable] = None,
+                 missing_labels: str = 'error', read_options: Optional[Mapping] = None,
+                 transform: Optional[Callable] = None,
                  pre_transform: Optional[Callable] = None, pre_filter: Optional[Callable] = None,
                  force_reload: bool = False, processed_dir: Optional[PathLike] = None,
                  log: bool = True):
@@ -119,7 +128,12 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
         self.location = self.folder
         self.split = 'all' if split is None else str(split)
         self.missing_labels = missing_labels
-        reference_data = self._reference_from(reference)
+        self.read_options = dict(read_options or {})
+        unknown = sorted(set(self.read_options) - READ_OPTIONS)
+        if unknown:
+            raise ValueError(f'read_options: unknown read_mesh arguments {unknown} (known: '
+                             f'{sorted(READ_OPTIONS)})')
+        reference_data = self._reference_from(reference, self.read_options)
         self.meshes = self._select(self._mesh_files(), split, splits)
         if not self.meshes:
             raise RuntimeError(f"no meshes in '{self.folder}'"
@@ -130,7 +144,7 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
 
     # -- files ------------------------------------------------------------------------
     @staticmethod
-    def _reference_from(reference: Union[PathLike, Data]) -> Data:
+    def _reference_from(reference: Union[PathLike, Data], read_options: Mapping) -> Data:
         if isinstance(reference, Data):
             pos = getattr(reference, 'pos', None)
             if not isinstance(pos, torch.Tensor) or pos.dim() != 2 or pos.size(1) != 3:
@@ -141,7 +155,7 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
                 out.face = reference.face.detach().long()
             return out
         path = Path(reference).expanduser()
-        mesh = read_mesh(path)
+        mesh = read_mesh(path, **read_options)
         return Data(pos=mesh.pos, face=mesh.face, name=path.stem)
 
     def _mesh_files(self) -> Dict[str, Path]:
@@ -210,14 +224,16 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
                     stamps.append(f'{file.name} {_file_digest(file)}')
         return [f'reference {fingerprint(reference.pos)} '
                 f'{fingerprint(getattr(reference, "face", None))}',
-                f'missing_labels={self.missing_labels}', *stamps]
+                f'missing_labels={self.missing_labels}',
+                *([f'read_options={sorted(self.read_options.items())}']
+                  if self.read_options else []), *stamps]
 
     def _items(self) -> List[Tuple[str, Path]]:
         return self.meshes
 
     def _example(self, item: Tuple[str, Path]) -> Data:
         name, path = item
-        mesh = read_mesh(path)
+        mesh = read_mesh(path, **self.read_options)
         num_vertices, num_classes = mesh.pos.size(0), self.num_classes
         label_path = self.label_file(name)
         if label_path is None:

@@ -146,7 +146,8 @@ class CorrespondenceModel(torch.nn.Module):
     def prepare(self, mesh: MeshLike, _warn: bool = True) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
-        :func:`torch_acs.io.read_mesh`).
+        :func:`torch_acs.io.read_mesh` with its defaults; for other reading
+        options, e.g. ``polygons='fan'``, pass ``read_mesh(path, ...)``).
 
         The pre-transform runs on the mesh's canonical representative
         (:func:`torch_acs.geometry.canonical.canonical_mesh`): vertices at one
@@ -248,7 +249,8 @@ class CorrespondenceModel(torch.nn.Module):
                 reference: Optional[MeshLike] = None,
                 orient: Union[bool, str] = False) -> Tensor:
         """The corresponding reference vertex (0-based) of every vertex of
-        ``mesh``: LongTensor ``[N]``.
+        ``mesh`` (a ``Data`` or a mesh file, as for :meth:`prepare`):
+        LongTensor ``[N]``.
 
         ``orient=True`` first turns the mesh about the vertical axis to face
         like the reference (:meth:`oriented`: four first passes, the mesh
