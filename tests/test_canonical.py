@@ -262,3 +262,24 @@ def test_bad_input_is_refused():
     with pytest.raises(ValueError, match='outside'):
         canonical_mesh(pos, face + 1)
 
+
+def test_a_canonical_mesh_is_its_own_canonical_mesh(ring):
+    # predict relies on it to skip a second canonicalisation: for seam-split, touching,
+    # glued, doubled and isolated-vertex inputs the output comes back unchanged
+    pos, face, _ = ring
+    split_pos, split_face, _ = _split_seam(pos, face)
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    shell = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.2, 1.0]])
+    glued = np.array([*shell, *shell[:3], [0.2, 0.2, -1.0]])
+    cases = [(split_pos, split_face[::-1]), (np.concatenate([pos, [[5.0, 5.0, 5.0]]]), face),
+             (glued, np.concatenate([tet, tet[:, [0, 2, 1]] + 4])),
+             (np.concatenate([shell, shell]), np.concatenate([tet, tet + 4])),
+             (pos.astype(np.float32), face[:, [0, 2, 1]])]
+    for case_pos, case_face in cases:
+        first = canonical_mesh(case_pos, case_face)
+        again = canonical_mesh(first.pos.astype(case_pos.dtype), first.face)
+        _same(again, first)
+        np.testing.assert_array_equal(again.index, np.arange(len(first.pos)))
+        assert (again.welded, again.reversed, again.dropped, again.reoriented) == (0, 0, 0, 0)
+        np.testing.assert_array_equal(again.isolated, first.isolated[:0] if not len(
+            first.isolated) else np.unique(first.index[first.isolated]))

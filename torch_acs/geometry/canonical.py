@@ -109,7 +109,7 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     p = pos[order]
     new_position = np.ones(len(p), dtype=bool)
     new_position[1:] = place[order[1:]] != place[order[:-1]]
-    group = np.cumsum(new_position) - 1
+    group = place[order]  # the position's rank: consecutive from 0 along the order
     # A seam's copies lie on the boundary of the split surface; coincident vertices
     # inside the surface are parts that touch, and stay apart. Vertices in no face
     # join any copy.

@@ -143,7 +143,7 @@ class CorrespondenceModel(torch.nn.Module):
         """Number of reference vertices the network predicts."""
         return int(self.info["num_classes"])
 
-    def prepare(self, mesh: MeshLike, _warn: bool = True) -> Data:
+    def prepare(self, mesh: MeshLike, _warn: bool = True, _canon=None) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
         :func:`torch_acs.io.read_mesh` with its defaults; for other reading
@@ -161,7 +161,7 @@ class CorrespondenceModel(torch.nn.Module):
         """
         from torch_acs.experiment import with_input
 
-        canon = self._canonical(mesh, _warn)
+        canon = self._canonical(mesh, _warn) if _canon is None else _canon
         data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
                     face=torch.from_numpy(canon.face.T.copy()))
         data = with_input(self.pre_transform(data), self.config.input)
@@ -215,25 +215,34 @@ class CorrespondenceModel(torch.nn.Module):
         return canon
 
     def _canonical_shape(self, mesh: MeshLike):
-        """``(shape, index)``: the canonical mesh of ``mesh`` as a ``Data`` (``pos`` in
-        the dtype given, exact: its positions are the input's) and the canonical
-        vertex of each input vertex."""
+        """``(shape, index, itself)``: the canonical mesh of ``mesh`` as a ``Data``
+        (``pos`` in the dtype given, exact: its positions are the input's), the
+        canonical vertex of each input vertex, and the canonical mesh of ``shape``
+        (``shape`` itself, with the identity ``index``: a canonical mesh is its own
+        canonical representative, so :meth:`prepare` need not compute it again)."""
+        import numpy as np
+
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
         canon = self._canonical(shape)
         dtype = shape.pos.dtype if shape.pos.dtype.is_floating_point else torch.float64
+        itself = canon._replace(index=np.arange(len(canon.pos)), welded=0, reversed=0,
+                                isolated=np.flatnonzero(~np.isin(np.arange(len(canon.pos)),
+                                                                 canon.face)),
+                                dropped=0, reoriented=0)
         return (Data(pos=torch.from_numpy(canon.pos).to(dtype),
                      face=torch.from_numpy(canon.face.T.copy())),
-                torch.from_numpy(canon.index))
+                torch.from_numpy(canon.index), itself)
 
     def scores(self, mesh: MeshLike) -> Tensor:
         """Class scores ``[N, num_classes]`` on the vertices of ``mesh`` as given."""
         return self._scores(mesh, warn=True)
 
     @torch.no_grad()
-    def _scores(self, mesh: MeshLike, warn: bool) -> Tensor:
+    def _scores(self, mesh: MeshLike, warn: bool, canon=None) -> Tensor:
+        """:meth:`scores`; ``canon``: the canonical mesh of ``mesh`` when known."""
         from torch_acs.transforms.remesh import to_original_vertices
 
-        data = self.prepare(mesh, _warn=warn)
+        data = self.prepare(mesh, _warn=warn, _canon=canon)
         device = next(self.net.parameters()).device
         self.net.eval()
         from torch_acs.experiment.training import autocast
@@ -296,17 +305,21 @@ class CorrespondenceModel(torch.nn.Module):
         # Every step (the turn, the choice of "auto", the refinement) works on the
         # canonical mesh (seams welded, winding coherent and outward), and the map is
         # handed back to the vertices as given at the end.
-        shape, index = self._canonical_shape(mesh)
+        # (A turned copy is canonicalised again: the turn changes the order of its
+        # positions, and the measured figures come from that path.)
+        shape, index, itself = self._canonical_shape(mesh)
         if orient == "auto":
             _, ref = self._reference(reference)
             candidates = (shape, self._oriented(shape, reference))
-            maps = [self._scores(c, warn=False).argmax(dim=1) for c in candidates]
+            maps = [self._scores(c, warn=False, canon=itself if c is shape else None)
+                    .argmax(dim=1) for c in candidates]
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
+            canon = itself
             if orient:
-                shape = self._oriented(shape, reference)
-            pred = self._scores(shape, warn=False).argmax(dim=1)
+                shape, canon = self._oriented(shape, reference), None
+            pred = self._scores(shape, warn=False, canon=canon).argmax(dim=1)
         if refine is None:
             return pred[index]
         import numpy as np
