@@ -150,13 +150,10 @@ def unit_roundoff(dtype) -> float:
     """The largest relative error of rounding a real number to ``dtype`` (a numpy or
     torch dtype): half its machine epsilon; 0 for integer dtypes, whose values are
     exact."""
-    try:
-        import torch
+    import torch
 
-        if isinstance(dtype, torch.dtype):
-            return 0.0 if not dtype.is_floating_point else float(torch.finfo(dtype).eps) / 2
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    if isinstance(dtype, torch.dtype):
+        return float(torch.finfo(dtype).eps) / 2 if dtype.is_floating_point else 0.0
     dtype = np.dtype(dtype)
     return float(np.finfo(dtype).eps) / 2 if dtype.kind == "f" else 0.0
 

@@ -143,7 +143,7 @@ class CorrespondenceModel(torch.nn.Module):
         """Number of reference vertices the network predicts."""
         return int(self.info["num_classes"])
 
-    def prepare(self, mesh: MeshLike, _warn: bool = True, _canon=None) -> Data:
+    def prepare(self, mesh: MeshLike, _warn: bool = True, _is_canonical: bool = False) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
         :func:`torch_acs.io.read_mesh` with its defaults; for other reading
@@ -161,11 +161,15 @@ class CorrespondenceModel(torch.nn.Module):
         """
         from torch_acs.experiment import with_input
 
-        canon = self._canonical(mesh, _warn) if _canon is None else _canon
-        data = Data(pos=torch.from_numpy(canon.pos).to(torch.float32),
-                    face=torch.from_numpy(canon.face.T.copy()))
+        if _is_canonical:  # a canonical mesh is its own canonical representative
+            pos, face, index = mesh.pos, mesh.face, torch.arange(mesh.num_nodes)
+        else:
+            canon = self._canonical(mesh, _warn)
+            pos, index = torch.from_numpy(canon.pos), torch.from_numpy(canon.index)
+            face = torch.from_numpy(canon.face.T.copy())
+        data = Data(pos=pos.to(torch.float32), face=face)
         data = with_input(self.pre_transform(data), self.config.input)
-        data.vertex_map = torch.from_numpy(canon.index)
+        data.vertex_map = index
         return data
 
     def _canonical(self, mesh: MeshLike, warn: bool = True):
@@ -215,34 +219,27 @@ class CorrespondenceModel(torch.nn.Module):
         return canon
 
     def _canonical_shape(self, mesh: MeshLike):
-        """``(shape, index, itself)``: the canonical mesh of ``mesh`` as a ``Data``
-        (``pos`` in the dtype given, exact: its positions are the input's), the
-        canonical vertex of each input vertex, and the canonical mesh of ``shape``
-        (``shape`` itself, with the identity ``index``: a canonical mesh is its own
-        canonical representative, so :meth:`prepare` need not compute it again)."""
-        import numpy as np
-
+        """``(shape, index)``: the canonical mesh of ``mesh`` as a ``Data`` (``pos`` in
+        the dtype given, exact: its positions are the input's) and the canonical
+        vertex of each input vertex."""
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
         canon = self._canonical(shape)
         dtype = shape.pos.dtype if shape.pos.dtype.is_floating_point else torch.float64
-        itself = canon._replace(index=np.arange(len(canon.pos)), welded=0, reversed=0,
-                                isolated=np.flatnonzero(~np.isin(np.arange(len(canon.pos)),
-                                                                 canon.face)),
-                                dropped=0, reoriented=0)
         return (Data(pos=torch.from_numpy(canon.pos).to(dtype),
                      face=torch.from_numpy(canon.face.T.copy())),
-                torch.from_numpy(canon.index), itself)
+                torch.from_numpy(canon.index))
 
     def scores(self, mesh: MeshLike) -> Tensor:
         """Class scores ``[N, num_classes]`` on the vertices of ``mesh`` as given."""
         return self._scores(mesh, warn=True)
 
     @torch.no_grad()
-    def _scores(self, mesh: MeshLike, warn: bool, canon=None) -> Tensor:
-        """:meth:`scores`; ``canon``: the canonical mesh of ``mesh`` when known."""
+    def _scores(self, mesh: MeshLike, warn: bool, is_canonical: bool = False) -> Tensor:
+        """:meth:`scores`; ``is_canonical``: ``mesh`` is a canonical mesh (of
+        :meth:`_canonical_shape`), which :meth:`prepare` need not compute again."""
         from torch_acs.transforms.remesh import to_original_vertices
 
-        data = self.prepare(mesh, _warn=warn, _canon=canon)
+        data = self.prepare(mesh, _warn=warn, _is_canonical=is_canonical)
         device = next(self.net.parameters()).device
         self.net.eval()
         from torch_acs.experiment.training import autocast
@@ -307,19 +304,18 @@ class CorrespondenceModel(torch.nn.Module):
         # handed back to the vertices as given at the end.
         # (A turned copy is canonicalised again: the turn changes the order of its
         # positions, and the measured figures come from that path.)
-        shape, index, itself = self._canonical_shape(mesh)
+        shape, index = self._canonical_shape(mesh)
         if orient == "auto":
             _, ref = self._reference(reference)
             candidates = (shape, self._oriented(shape, reference))
-            maps = [self._scores(c, warn=False, canon=itself if c is shape else None)
-                    .argmax(dim=1) for c in candidates]
+            maps = [self._scores(c, warn=False, is_canonical=c is shape).argmax(dim=1)
+                    for c in candidates]
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
-            canon = itself
             if orient:
-                shape, canon = self._oriented(shape, reference), None
-            pred = self._scores(shape, warn=False, canon=canon).argmax(dim=1)
+                shape = self._oriented(shape, reference)
+            pred = self._scores(shape, warn=False, is_canonical=not orient).argmax(dim=1)
         if refine is None:
             return pred[index]
         import numpy as np
