@@ -156,13 +156,14 @@ def test_copies_with_equal_extreme_neighbours_are_ordered_by_their_neighbourhood
 
 
 def test_vertices_in_no_face_do_not_use_up_the_tie_breaks():
-    # a surface given twice needs one tie broken; 80 pairs of coincident vertices in no
+    # a surface given twice needs one tie broken; pairs of coincident vertices in no
     # face (more than MAX_INDIVIDUALISED) must not take that turn away
     from torch_acs.geometry.canonical import MAX_INDIVIDUALISED
 
     tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
     shell = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.2, 1.0]])
-    loose = np.repeat(-1.0 - np.arange(80.0)[:, None] * np.ones(3), 2, axis=0)
+    loose = np.repeat(-1.0 - np.arange(MAX_INDIVIDUALISED + 16.0)[:, None] * np.ones(3), 2,
+                      axis=0)
     assert len(loose) // 2 > MAX_INDIVIDUALISED
     pos = np.concatenate([loose, shell, shell])
     face = np.concatenate([tet, tet + 4]) + len(loose)
@@ -171,6 +172,47 @@ def test_vertices_in_no_face_do_not_use_up_the_tie_breaks():
     for _ in range(4):
         perm = rng.permutation(len(pos))
         other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))])
+        _same(other, ref)
+
+
+def test_many_parts_given_twice_are_ordered_whatever_the_input_order():
+    # 100 separate tetrahedra (different sizes), each given twice: one tie between the
+    # two copies of every part. Refinement cannot break any of them; every break must
+    # order a whole part (one break per pair, within MAX_INDIVIDUALISED), and the output
+    # must not depend on the input order. Telling one vertex apart per break ordered
+    # only the first 64 pairs.
+    from torch_acs.geometry.canonical import MAX_INDIVIDUALISED
+
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    shell = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.2, 1.0]])
+    parts = 100
+    assert 64 < parts <= MAX_INDIVIDUALISED
+    pos = np.concatenate([np.concatenate([shell * (1 + 0.01 * i) + [3.0 * i, 0, 0]] * 2)
+                          for i in range(parts)])
+    face = np.concatenate([np.concatenate([tet + 8 * i, tet + 8 * i + 4])
+                           for i in range(parts)])
+    ref = canonical_mesh(pos, face)
+    assert ref.welded == 0 and len(ref.pos) == len(pos)
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        perm = rng.permutation(len(pos))
+        other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))])
+        _same(other, ref)
+        np.testing.assert_array_equal(other.pos[other.index], pos[perm])
+
+
+def test_a_long_surface_given_twice_is_ordered_whatever_the_input_order():
+    # a thin torus (1000 x 12 vertices, about 500 edges across) given twice
+    pos, face = torus(1000, 12, 1.0, 0.05)
+    n = len(pos)
+    pos2, face2 = np.concatenate([pos, pos]), np.concatenate([face, face + n])
+    ref = canonical_mesh(pos2, face2)
+    assert ref.welded == 0 and len(ref.face) == 2 * len(face)
+    rng = np.random.default_rng(8)
+    for _ in range(2):
+        perm = rng.permutation(2 * n)
+        other = canonical_mesh(pos2[perm],
+                               np.argsort(perm)[face2][rng.permutation(len(face2))])
         _same(other, ref)
 
 

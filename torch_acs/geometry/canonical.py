@@ -20,10 +20,10 @@ from .validation import check_mesh, clean_mesh, positions_roundoff
 #: the sorted face array instead (:func:`canonical_mesh`).
 FLAT_VOLUME = 1e-9
 
-#: Tied coincident vertices that refinement cannot tell apart are told apart one
-#: at a time (:func:`_copy_ranks`) at most this many times; further ties keep the
-#: input order.
-MAX_INDIVIDUALISED = 64
+#: Ties between coincident vertices that refinement cannot resolve are broken
+#: (:func:`_copy_ranks`, one connected component per break) at most this many
+#: times; further ties keep the input order.
+MAX_INDIVIDUALISED = 256
 
 
 class CanonicalMesh(NamedTuple):
@@ -144,6 +144,24 @@ def _mix(x: np.ndarray, seed: int) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
+def _ranks_within(place: np.ndarray, keys) -> np.ndarray:
+    """``[M]`` dense rank of every entry among the entries at its ``place``, by the
+    tuple ``keys`` (arrays of length ``M``, most significant first); equal tuples
+    share a rank."""
+    key = np.lexsort(tuple(k for k in keys[::-1]) + (place,))
+    p = place[key]
+    same_place = np.r_[False, p[1:] == p[:-1]]
+    same_key = same_place.copy()
+    for k in keys:
+        ks = k[key]
+        same_key[1:] &= ks[1:] == ks[:-1]
+    total = np.cumsum(~same_key) - 1
+    start = np.flatnonzero(~same_place)
+    out = np.empty(len(place), dtype=np.int64)
+    out[key] = total - np.repeat(total[start], np.diff(np.r_[start, len(key)]))
+    return out
+
+
 def _copy_ranks(place: np.ndarray, edges: np.ndarray, used: np.ndarray) -> np.ndarray:
     """``[N]`` rank of every vertex among the vertices at its position (``place``:
     rank of the position; 0 for a vertex alone there; vertices in no face,
@@ -153,15 +171,21 @@ def _copy_ranks(place: np.ndarray, edges: np.ndarray, used: np.ndarray) -> np.nd
     Colour refinement: a vertex's colour is (place, rank); the copies at one
     position are ranked by their colour, then by the multiset of their
     neighbours' colours (two independent 64-bit hashes of it), until no rank
-    splits further. Copies still tied are symmetric as far as refinement sees:
-    the one that comes first in the input gets the lower rank and refinement
-    runs again, up to :data:`MAX_INDIVIDUALISED` times. Where the tie is a
-    symmetry of the mesh that keeps positions (a surface given twice), either
-    choice gives the same output. Each round costs a pass over the edges, and
-    after a tie is broken the split spreads one ring per round: a whole mesh
-    given twice costs about its diameter in edges times that (a 10k-vertex
-    torus twice: 0.2 s; a thin 20k-vertex one: 7 s); meshes without unwelded
-    copies skip all of it."""
+    splits further. Copies still tied are symmetric as far as refinement sees;
+    the one that comes first in the input is chosen and, in every position
+    where copies still tie, the tied copies in its connected component go
+    before the others; refinement runs again, up to
+    :data:`MAX_INDIVIDUALISED` times. Where the tie is a symmetry of the mesh
+    that keeps positions (a surface given twice), that symmetry maps the
+    chosen copy's component onto the other's, so either choice gives the same
+    output. Ties that refinement cannot resolve and that are no such symmetry
+    (contrived meshes, e.g. a surface whose faces cross over to its own
+    coincident copy) can leave the order of the output dependent on the input
+    order. Each round costs a few passes over the edges: all of
+    :func:`canonical_mesh` takes 0.3-0.4 s on a thin 20k-vertex torus given
+    twice (8 s when one vertex was told apart per round, the split then
+    spreading one ring per pass); meshes without unwelded copies skip all of
+    it."""
     n = len(place)
     rank = np.zeros(n, dtype=np.int64)
     rank[~used] = n
@@ -176,12 +200,6 @@ def _copy_ranks(place: np.ndarray, edges: np.ndarray, used: np.ndarray) -> np.nd
     src = np.concatenate([edges[:, 0], edges[:, 1]])
     dst = np.concatenate([edges[:, 1], edges[:, 0]])
 
-    def cells(r):
-        key = np.lexsort((r[copies], place[copies]))
-        c, pc, rc = copies[key], place[copies][key], r[copies][key]
-        tied = (pc[1:] == pc[:-1]) & (rc[1:] == rc[:-1])
-        return c, pc, tied
-
     def refine(r):
         while True:
             colour = place.astype(np.uint64) * width + r.astype(np.uint64)
@@ -189,34 +207,35 @@ def _copy_ranks(place: np.ndarray, edges: np.ndarray, used: np.ndarray) -> np.nd
             h2 = np.zeros(n, dtype=np.uint64)
             np.add.at(h1, src, _mix(colour[dst], 1))
             np.add.at(h2, src, _mix(colour[dst], 2))
-            key = np.lexsort((h2[copies], h1[copies], r[copies], place[copies]))
-            c, pc = copies[key], place[copies][key]
-            same_place = np.r_[False, pc[1:] == pc[:-1]]
-            same_key = same_place & np.r_[False, (r[c][1:] == r[c][:-1])
-                                          & (h1[c][1:] == h1[c][:-1])
-                                          & (h2[c][1:] == h2[c][:-1])]
-            step = (~same_key).astype(np.int64)
-            start = np.flatnonzero(~same_place)
-            # rank within the position: distinct keys before this one at the same place
-            total = np.cumsum(step) - 1
-            base = np.repeat(total[start], np.diff(np.r_[start, len(c)]))
             new = r.copy()
-            new[c] = total - base
+            new[copies] = _ranks_within(place[copies], (r[copies], h1[copies], h2[copies]))
             if np.array_equal(new, r):
                 return r
             r = new
 
     rank = refine(rank)
+    component = None
     for _ in range(MAX_INDIVIDUALISED):
-        c, pc, tied = cells(rank)
+        key = np.lexsort((rank[copies], place[copies]))
+        c = copies[key]
+        tied = (place[c][1:] == place[c][:-1]) & (rank[c][1:] == rank[c][:-1])
         if not tied.any():
             break
-        at = int(np.flatnonzero(tied)[0])  # c[at] and c[at + 1] tie: the cell's first two
-        cell = (place == pc[at]) & (rank == rank[c[at]])
+        if component is None:
+            graph = sp.csr_matrix((np.ones(len(src)), (src, dst)), shape=(n, n))
+            component = connected_components(graph, directed=False)[1]
+        at = int(np.flatnonzero(tied)[0])  # c[at] and c[at + 1] tie: the first tied cell
+        cell = (place == place[c[at]]) & (rank == rank[c[at]])
         chosen = int(np.flatnonzero(cell)[0])  # first in the input among the tied
-        later = (place == pc[at]) & ((rank > rank[c[at]]) | cell)
-        rank = rank + later.astype(np.int64)
-        rank[chosen] -= 1
+        in_tie = np.zeros(n, dtype=bool)
+        in_tie[c[:-1][tied]] = True
+        in_tie[c[1:][tied]] = True
+        behind = (in_tie & (component != component[chosen])).astype(np.int64)
+        if not behind[cell].any():  # the cell's copies are all in one component
+            behind = cell.astype(np.int64)
+            behind[chosen] = 0
+        rank = rank.copy()
+        rank[copies] = _ranks_within(place[copies], (rank[copies], behind[copies]))
         rank = refine(rank)
     return rank
 
