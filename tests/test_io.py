@@ -258,8 +258,8 @@ def test_ply_point_cloud(tmp_path):
 # ------------------------------------------------------------------------ dispatch
 
 def test_unknown_extension_and_missing_file(tmp_path):
-    path = write(tmp_path, 'mesh.stl', 'solid x\n')
-    raises_for(path, r"unknown mesh file extension '\.stl'.*\.off, \.obj, \.ply")
+    path = write(tmp_path, 'mesh.stp', 'ISO-10303-21;\n')
+    raises_for(path, r"unknown mesh file extension '\.stp'.*\.off, \.obj, \.ply, \.stl")
     raises_for(write(tmp_path, 'noext', 'OFF\n'), "extension '\\(none\\)'")
     with pytest.raises(FileNotFoundError):
         read_mesh(tmp_path / 'absent.off')

@@ -1,4 +1,4 @@
-"""Mesh files: :func:`read_mesh` (``.off``, ``.obj``, ``.ply`` to a PyG
+"""Mesh files: :func:`read_mesh` (``.off``, ``.obj``, ``.ply``, ``.stl`` to a PyG
 :class:`~torch_geometric.data.Data`) and :func:`read_ply` (numpy arrays)."""
 from torch_acs.io.common import MeshFormatError, polygons_to_triangles
 from torch_acs.io.mesh import MESH_EXTENSIONS, read_mesh

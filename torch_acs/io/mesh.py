@@ -1,4 +1,4 @@
-"""``read_mesh``: one entry point for ``.off``, ``.obj`` and ``.ply`` files.
+"""``read_mesh``: one entry point for ``.off``, ``.obj``, ``.ply`` and ``.stl`` files.
 
 Why own readers and no library: both well-kept candidates were tried on
 small hand-written files (meshio 5.3.5, trimesh 5.2.5).  meshio's OFF reader
@@ -14,7 +14,8 @@ labels are per vertex and in file order, the readers must keep every
 vertex in order and say exactly what is wrong with a file, and the three
 formats needed here are small, the package keeps its own numpy readers
 (:mod:`torch_acs.io.off`, :mod:`~torch_acs.io.obj`, :mod:`~torch_acs.io.ply`)
-and no new dependency.
+and no new dependency.  STL (:mod:`~torch_acs.io.stl`, binary and ASCII), the
+usual format of scans and printed parts, was added later in the same way.
 """
 from __future__ import annotations
 
@@ -29,22 +30,25 @@ from torch_acs.io.common import MeshFormatError, PathLike, check_positions, poly
 from torch_acs.io.obj import read_obj_polygons
 from torch_acs.io.off import read_off_polygons
 from torch_acs.io.ply import read_ply_polygons
+from torch_acs.io.stl import read_stl_polygons
 
 #: Readers by (lower-case) file extension.
 READERS: Dict[str, Callable[[PathLike], Tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
     '.off': read_off_polygons,
     '.obj': read_obj_polygons,
     '.ply': read_ply_polygons,
+    '.stl': read_stl_polygons,
 }
 MESH_EXTENSIONS = tuple(READERS)
 
 
 def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = 'quads',
               degenerate: str = 'error', format: Optional[str] = None) -> Data:
-    r"""Read a triangle mesh from an ``.off``, ``.obj`` or ``.ply`` file.
+    r"""Read a triangle mesh from an ``.off``, ``.obj``, ``.ply`` or ``.stl`` file.
 
     Vertices keep their order in the file (nothing is merged or dropped), so
-    per-vertex labels stay valid.
+    per-vertex labels stay valid; STL, which has no shared vertices, is the
+    exception (below).
 
     * OFF: ASCII; ``OFF``, ``NOFF``, ``COFF``, ``CNOFF``, ``STOFF`` … (extra
       vertex columns ignored), per-face colour columns ignored, ``#``
@@ -53,6 +57,10 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
       indices); all faces of all groups in one mesh. See :mod:`torch_acs.io.obj`.
     * PLY: ASCII, binary little- or big-endian, any extra properties or
       elements. See :mod:`torch_acs.io.ply`.
+    * STL: binary or ASCII. Every triangle stores its own corners; corners
+      with equal coordinates become one vertex, numbered in the order of
+      their first appearance (per-vertex labels of an STL file refer to that
+      numbering). See :mod:`torch_acs.io.stl`.
 
     Polygons (the same rule for every format): triangles are kept as they
     are; a quad ``[a, b, c, d]`` becomes ``[a, b, c], [a, c, d]`` (fan from
@@ -70,8 +78,8 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
         polygons (str): ``'quads'``, ``'fan'`` or ``'error'``, see above.
             (default: ``'quads'``)
         degenerate (str): ``'error'`` or ``'drop'``. (default: ``'error'``)
-        format (str, optional): ``'off'``, ``'obj'`` or ``'ply'`` to override
-            the extension.
+        format (str, optional): ``'off'``, ``'obj'``, ``'ply'`` or ``'stl'`` to
+            override the extension.
 
     Returns:
         :class:`~torch_geometric.data.Data` with ``pos [N, 3]`` float32 and

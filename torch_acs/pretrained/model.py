@@ -472,7 +472,7 @@ def faust_correspondence(map_location: str = "cpu") -> CorrespondenceModel:
     body mesh to the FAUST template (the 6,890 vertices of ``tr_reg_000``).
 
     ``model.predict(mesh)`` takes a :class:`~torch_geometric.data.Data` with
-    ``pos`` and ``face`` or a mesh file (.off, .obj, .ply), of any resolution,
+    ``pos`` and ``face`` or a mesh file (.off, .obj, .ply, .stl), of any resolution,
     connectivity, vertex order, scale and position, in the FAUST axes (y up,
     facing +z as the FAUST scans), and returns a LongTensor ``[N]``: for every
     vertex, the 0-based index of the corresponding template vertex.  It
