@@ -80,6 +80,27 @@ def test_factory_forward_backward_on_a_batch(name, meshes):
     torch.testing.assert_close(together, alone, rtol=1e-4, atol=1e-4)
 
 
+def test_feastnet_gives_every_vertex_one_output_for_the_constant_input(meshes):
+    # FeaSt attention is a softmax of u.(x_j - x_i) + c: uniform when x is constant, and
+    # the mean of equal messages is equal again, layer after layer. So with the paper's
+    # constant input FeaStNet predicts one class for every vertex of a shape, whatever
+    # its weights: at most one exact hit per shape (the README's converged table uses
+    # this as FeaStNet's plateau). GCN's degree weights, or another input, break it.
+    def spread(out):  # largest difference between two vertices' outputs, relative
+        return float((out - out[:1]).abs().max() / out.abs().max())
+
+    torch.manual_seed(0)
+    d = meshes[0]
+    other = d.clone()
+    other.x = d.pos[:, :1].clone()
+    with torch.no_grad():
+        for layers in (6, 1):  # the full architecture, and a single FeaSt layer
+            feast = build_model("feast", num_classes=20, num_layers=layers).eval()
+            assert spread(feast(d)) < 1e-6
+        assert spread(feast(other)) > 0.1
+        assert spread(build_model("gcn", num_classes=20).eval()(d)) > 0.01
+
+
 def test_factory_rejects_bad_arguments():
     with pytest.raises(ValueError, match="unknown model"):
         build_model("resnet", 10)
