@@ -130,3 +130,66 @@ def test_wks_normalised_and_transform():
     assert "features=('xyz', 'hks')" in repr(t) and "k=20" in repr(t) and "cat=True" in repr(t)
     with pytest.raises(ValueError):
         SpectralFeatures(("curvature",))
+
+
+def _torus_with_debris():
+    """A torus (2400 vertices, jittered: a torus of revolution has degenerate
+    eigenvalues, and k could split a cluster) and, 3 units away, a small sphere of 162
+    vertices (solved densely) and one of 642 (solved sparsely)."""
+    tpos, tface = primitives.torus(60, 40, 1.0, 0.4)
+    tpos = tpos + 0.01 * np.random.default_rng(0).normal(size=tpos.shape)
+    parts, faces, offset = [tpos], [tface], len(tpos)
+    for subdivisions, centre in ((2, [3.0, 0, 0]), (3, [0, 3.0, 0])):
+        spos, sface = primitives.icosphere(subdivisions)
+        parts.append(0.1 * spos + centre)
+        faces.append(sface + offset)
+        offset += len(spos)
+    return np.concatenate(parts), np.concatenate(faces), len(tpos), len(tface)
+
+
+def test_component_eigenpairs_are_each_pieces_own_spectrum():
+    from torch_acs.geometry.descriptors import DENSE_EIGEN_LIMIT, component_eigenpairs
+
+    pos, face, nt, ft = _torus_with_debris()
+    scale = 1.0 / np.sqrt(surface_area(pos, face))
+    pieces = list(component_eigenpairs(pos, face, k=24))
+    assert sorted(len(v) for v, _, _ in pieces) == [162, 642, nt]
+    for verts, evals, evecs in pieces:
+        assert len(evals) == 24 and evecs.shape == (len(verts), 24)
+        local = np.full(len(pos), -1)
+        local[verts] = np.arange(len(verts))
+        sub = local[face[np.isin(face[:, 0], verts)]]
+        assert len(verts) > DENSE_EIGEN_LIMIT or len(verts) == 162
+        ref_vals, ref_vecs = laplacian_eigenpairs(pos[verts] * scale, sub, k=24,
+                                                  normalize_area=False)
+        np.testing.assert_allclose(evals, ref_vals, rtol=1e-6, atol=1e-8)
+        S, M = cotangent_laplacian(pos[verts] * scale, sub)
+        np.testing.assert_allclose(evecs.T @ M @ evecs, np.eye(24), atol=1e-8)
+        np.testing.assert_allclose(S @ evecs, (M @ evecs) * evals, atol=1e-6)
+
+
+def test_debris_does_not_change_the_descriptors_of_the_rest():
+    # on the torus's vertices, HKS of torus + debris at times t is the torus's own HKS at
+    # t / a, minus log a, for a the torus's share of the area (eigenvalues scale by 1/a,
+    # squared eigenfunctions by 1/a); the old single solve over the whole mesh (k shared
+    # by the pieces, one heat trace) is far from it
+    pos, face, nt, ft = _torus_with_debris()
+    a = surface_area(pos[:nt], face[:ft]) / surface_area(pos, face)
+    times = np.geomspace(0.01, 0.3, 6)
+    both = SpectralFeatures(("hks", "wks"), k=32, hks_times=times).compute(pos, face)
+    alone = SpectralFeatures(("hks",), k=32, hks_times=times / a).compute(pos[:nt], face[:ft])
+    np.testing.assert_allclose(both[:nt, :6], alone - np.log(a), atol=1e-6)
+    assert np.isfinite(both).all()
+    shared = np.log(heat_kernel_signature(*laplacian_eigenpairs(pos, face, k=32), times=times))
+    assert np.abs(shared[:nt] - both[:nt, :6]).max() > 0.1
+    # a single piece takes the single solve, as before
+    one = SpectralFeatures(("hks",), k=32, hks_times=times).compute(pos[:nt], face[:ft])
+    np.testing.assert_array_equal(one, np.log(heat_kernel_signature(
+        *laplacian_eigenpairs(pos[:nt], face[:ft], k=32), times=times)))
+
+
+def test_vertices_in_no_face_are_refused():
+    tpos, tface = primitives.torus(20, 10, 1.0, 0.4)
+    pos = np.concatenate([tpos, [[5.0, 5.0, 5.0]]])
+    with pytest.raises(ValueError, match="1 of the 201 vertices are in no face"):
+        SpectralFeatures(("hks", "xyz")).compute(pos, tface)

@@ -9,6 +9,8 @@ converge to the same values on any fine enough triangulation of one surface
 (unlike the degree-normalised operator of :mod:`torch_acs.geometry.albo`).
 
 * :func:`laplacian_eigenpairs`: ``S phi = lambda M phi`` with ``phi^T M phi = 1``;
+  :func:`component_eigenpairs`: the same for every connected component of a
+  mesh on its own;
 * :func:`heat_kernel_signature` (Sun, Ovsjanikov, Guibas 2009):
   :math:`\mathrm{HKS}(x, t) = \sum_k e^{-\lambda_k t} \phi_k(x)^2`, at fixed
   times in unit-area units, optionally divided by the heat trace
@@ -24,12 +26,15 @@ from __future__ import annotations
 from typing import Optional, Tuple
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
 from .mesh import face_areas, vertex_masses
 
-__all__ = ["cotangent_laplacian", "laplacian_eigenpairs", "heat_kernel_signature",
+__all__ = ["cotangent_laplacian", "laplacian_eigenpairs", "component_eigenpairs",
+           "vertex_components", "heat_kernel_signature",
            "wave_kernel_signature", "normalized_xyz", "surface_area", "default_hks_times",
            "default_wks_energies"]
 
@@ -102,6 +107,71 @@ def laplacian_eigenpairs(pos: np.ndarray, face: np.ndarray, k: int = 64,
     evals, evecs = evals[order], evecs[:, order]
     evals = np.maximum(evals, 0.0)
     return evals, evecs
+
+
+#: Components with at most this many vertices get all their eigenpairs from a
+#: dense solver (:func:`component_eigenpairs`).
+DENSE_EIGEN_LIMIT = 200
+
+
+def vertex_components(face: np.ndarray, num_nodes: int) -> Tuple[int, np.ndarray]:
+    """``(count, label [N])``: connected components of the vertices, two vertices
+    being connected when they share a face (the blocks into which the cotangent
+    Laplacian decouples; vertices in no face are components of their own)."""
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    rows = np.concatenate([face[:, 0], face[:, 1]])
+    cols = np.concatenate([face[:, 1], face[:, 2]])
+    graph = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(num_nodes, num_nodes))
+    return connected_components(graph, directed=False)
+
+
+def component_eigenpairs(pos: np.ndarray, face: np.ndarray, k: int = 64):
+    """Per connected component (:func:`vertex_components`), its own ``k``
+    smallest eigenpairs of ``S phi = lambda M phi`` (all of them for a component
+    of at most ``k`` vertices), on the mesh scaled to unit total area (every
+    component by the same factor, so that parts of one body keep their relative
+    size).  Yields ``(vertices [n_c], evals [k_c], evecs [n_c, k_c])`` per
+    component, ``evecs`` M-orthonormal on the component.
+
+    A mesh in several pieces (a scan with floating debris) has the union of its
+    pieces' spectra; solved at once, the pieces would share the ``k``
+    eigenpairs and any signature normalised over them (the heat trace), so a
+    speck of debris would change every vertex's descriptor.  Components of at
+    most :data:`DENSE_EIGEN_LIMIT` vertices are solved densely.  Every vertex
+    must be in a face (an isolated vertex has no mass): ``ValueError``
+    otherwise.
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    n = len(pos)
+    used = np.zeros(n, dtype=bool)
+    used[face.ravel()] = True
+    if not used.all():
+        missing = np.flatnonzero(~used)
+        raise ValueError(f"{len(missing)} of the {n} vertices are in no face (e.g. vertex "
+                         f"{int(missing[0])}): the Laplacian has no mass there and spectral "
+                         f"descriptors are undefined; remove such vertices first")
+    pos = pos / np.sqrt(surface_area(pos, face))
+    count, label = vertex_components(face, n)
+    by_label = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[by_label], np.arange(count + 1))
+    face_label = label[face[:, 0]]
+    face_order = np.argsort(face_label, kind="stable")
+    face_starts = np.searchsorted(face_label[face_order], np.arange(count + 1))
+    local = np.empty(n, dtype=np.int64)
+    for c in range(count):
+        verts = by_label[starts[c]:starts[c + 1]]
+        local[verts] = np.arange(len(verts))
+        f = local[face[face_order[face_starts[c]:face_starts[c + 1]]]]
+        p = pos[verts]
+        if len(verts) <= max(DENSE_EIGEN_LIMIT, k + 2):
+            S, M = cotangent_laplacian(p, f)
+            evals, evecs = scipy.linalg.eigh(S.toarray(), M.toarray())
+            keep = min(k, len(verts))
+            evals, evecs = np.maximum(evals[:keep], 0.0), evecs[:, :keep]
+        else:
+            evals, evecs = laplacian_eigenpairs(p, f, k=k, normalize_area=False)
+        yield verts, evals, evecs
 
 
 def default_hks_times(num: int = 16, t_min: float = 1e-3, t_max: float = 1e-1) -> np.ndarray:

@@ -9,9 +9,10 @@ import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
-from ..geometry.descriptors import (default_hks_times, default_wks_energies,
-                                    heat_kernel_signature, laplacian_eigenpairs,
-                                    normalized_xyz, wave_kernel_signature)
+from ..geometry.descriptors import (component_eigenpairs, default_hks_times,
+                                    default_wks_energies, heat_kernel_signature,
+                                    laplacian_eigenpairs, normalized_xyz, vertex_components,
+                                    wave_kernel_signature)
 
 __all__ = ["SpectralFeatures"]
 
@@ -34,8 +35,12 @@ class SpectralFeatures(BaseTransform):
 
     All of them are independent of the shape's scale, and the spectral ones of
     vertex order, rigid motion and (up to discretisation error) of the
-    triangulation. With :obj:`cat=True` the features are appended to an
-    existing :obj:`data.x`.
+    triangulation. On a mesh in several connected pieces the spectral ones are
+    computed for every piece on its own (:func:`~torch_acs.geometry.descriptors
+    .component_eigenpairs`, the mesh scaled to unit total area): a speck of
+    floating debris then leaves the descriptors of the rest unchanged, apart
+    from that scale. Every vertex must be in a face. With :obj:`cat=True` the
+    features are appended to an existing :obj:`data.x`.
 
     Args:
         features (sequence of str, optional): Any of ``'hks'``, ``'wks'``,
@@ -78,22 +83,33 @@ class SpectralFeatures(BaseTransform):
 
     def compute(self, pos: np.ndarray, face: np.ndarray) -> np.ndarray:
         """The features of ``(pos [N, 3], face [F, 3])`` (numpy), ``[N, C]`` float64."""
-        eig = None
-        if "hks" in self.features or "wks" in self.features:
-            eig = laplacian_eigenpairs(pos, face, k=min(self.k, len(pos) - 2))
-        parts = []
+        spectral = [f for f in self.features if f != "xyz"]
+        values = {}
+        if spectral:
+            if vertex_components(face, len(pos))[0] == 1:
+                values = self._signatures(*laplacian_eigenpairs(pos, face,
+                                                                k=min(self.k, len(pos) - 2)))
+            else:
+                for verts, evals, evecs in component_eigenpairs(pos, face, self.k):
+                    for name, value in self._signatures(evals, evecs).items():
+                        values.setdefault(name, np.empty((len(pos), value.shape[1])))
+                        values[name][verts] = value
+        parts = [normalized_xyz(pos, face) if name == "xyz" else values[name]
+                 for name in self.features]
+        return np.concatenate(parts, axis=1)
+
+    def _signatures(self, evals: np.ndarray, evecs: np.ndarray) -> dict:
+        """The spectral features (by name) from M-orthonormal eigenpairs."""
+        out = {}
         for name in self.features:
             if name == "xyz":
-                parts.append(normalized_xyz(pos, face))
                 continue
             if name == "hks":
-                value = heat_kernel_signature(*eig, times=self.hks_times, normalize=True)
+                value = heat_kernel_signature(evals, evecs, times=self.hks_times, normalize=True)
             else:
-                value = wave_kernel_signature(*eig, energies=self.wks_energies)
-            if self.log:
-                value = np.log(np.maximum(value, 1e-12))
-            parts.append(value)
-        return np.concatenate(parts, axis=1)
+                value = wave_kernel_signature(evals, evecs, energies=self.wks_energies)
+            out[name] = np.log(np.maximum(value, 1e-12)) if self.log else value
+        return out
 
     def forward(self, data: Data) -> Data:
         pos, face = getattr(data, "pos", None), getattr(data, "face", None)
