@@ -222,6 +222,60 @@ def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):
         model.prepare(Data(pos=pos.to(torch.bfloat16), face=face))
 
 
+def test_holes_are_closed_before_the_features(model, unseen, geodesic):
+    """Three holes of 6 cm radius (7.8 in the mesh's units: it is scaled by 1.3) cut out
+    of the unseen shape: its spectral features change over the whole surface, and
+    the map with them; closed first (the default), the map is about the whole
+    shape's again, on the vertices left."""
+    from benchmarks.scan_defects import cut_holes, spaced_vertices
+    from torch_acs.geometry.holes import boundary_loops
+
+    mesh, truth = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    centres = pos[spaced_vertices(pos, 3, 0.3 * 1.3, seed=0)]
+    cut_pos, cut_face, kept = cut_holes(pos, face, centres, 0.06 * 1.3)
+    assert len(boundary_loops(cut_face, len(cut_pos))) == 3  # the test's premise
+    holed = Data(pos=torch.tensor(cut_pos, dtype=torch.float32),
+                 face=torch.from_numpy(cut_face.T.copy()))
+    closed = scored(model.predict(mesh)[kept], truth[kept], geodesic, "no holes")[0]
+    with pytest.warns(UserWarning, match="3 holes .*: 3 up to .* were closed"):
+        filled = scored(model.predict(holed), truth[kept], geodesic, "holes filled")[0]
+    model.max_hole_perimeter = None
+    try:
+        with pytest.warns(UserWarning, match="left open"):
+            left_open = scored(model.predict(holed), truth[kept], geodesic, "holes open")[0]
+    finally:
+        model.max_hole_perimeter = 0.5
+    # measured here (2026-12-22): no holes 0.0178, filled 0.0179, open 0.0488
+    assert filled["mean_error"] < closed["mean_error"] + 0.005, filled["mean_error"]
+    assert left_open["mean_error"] > filled["mean_error"] + 0.01, left_open["mean_error"]
+
+
+def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,
+                                                                       geodesic):
+    """A 3.9 cm sphere of debris (a scanned prop) beside the unseen shape: it is left
+    out of the network's input, the body's map stays about what it is without it,
+    and the sphere's vertices get the map of the body point closest to them."""
+    from benchmarks.scan_defects import with_debris
+
+    mesh, truth = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    debris_pos, debris_face = with_debris(pos, face, 0.03 * 1.3, seed=0)
+    scan = Data(pos=torch.tensor(debris_pos, dtype=torch.float32),
+                face=torch.from_numpy(debris_face.T.copy()))
+    body = mesh.num_nodes
+    alone = scored(model.predict(mesh), truth, geodesic, "body alone")[0]
+    with pytest.warns(UserWarning, match="1 of the mesh's 2 connected pieces .* left out"):
+        pred = model.predict(scan)
+    with_prop = scored(pred[:body], truth, geodesic, "body beside debris")[0]
+    assert with_prop["mean_error"] < alone["mean_error"] + 0.004, with_prop["mean_error"]
+    nearest = np.linalg.norm(debris_pos[body:, None] - pos[None], axis=2).argmin(axis=1)
+    apart = geodesic(pred[body:], truth[torch.from_numpy(nearest)])
+    assert float(apart.max()) < 0.15, float(apart.max())  # ~ the error of a body vertex
+    # measured here (2026-12-22): body alone 0.0181, beside the debris 0.0181 (the
+    # debris kept in the input, min_piece_area=None: 0.0217)
+
+
 def test_weights_round_trip(model, tmp_path):
     from torch_acs.pretrained import export_weights
 

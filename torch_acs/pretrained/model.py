@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric.data import Data
@@ -98,8 +99,6 @@ def connectivity_signature(face: Tensor, num_nodes: int) -> Dict[str, Any]:
     A network trained on one fixed triangulation (the FAUST registrations with the
     paper's constant input) records its template's, and :meth:`CorrespondenceModel.prepare`
     refuses meshes whose summary differs."""
-    import numpy as np
-
     from torch_acs.geometry import mesh_edges
 
     edges, _, _ = mesh_edges(face.detach().cpu().numpy().T, num_nodes)
@@ -125,10 +124,27 @@ class CorrespondenceModel(torch.nn.Module):
         net (torch.nn.Module): The trained network (``forward(data) -> [N, C]``).
         config (dict): Its :class:`~torch_acs.experiment.RunConfig` as a dict.
         info (dict, optional): Provenance and measured accuracy (shown by ``repr``).
+        max_hole_perimeter (float, optional): Holes of the mesh (boundary loops)
+            whose perimeter is at most this many times the square root of the
+            mesh's area are closed before the features are computed
+            (:func:`torch_acs.geometry.holes.fill_holes`); ``None`` leaves every
+            hole open. The networks were trained on closed bodies and their
+            spectral input features change over the whole surface when it has a
+            hole. (default: ``0.5``, about 0.6 m on an adult body: a cut-off
+            foot or hand, an unscanned armpit or crown; the rim of a partial
+            scan is longer and stays open)
+        min_piece_area (float, optional): Connected pieces of the mesh with
+            less than this fraction of the largest piece's area are left out of
+            the network's input (scanned debris, props, floor fragments); their
+            vertices get the map of the closest point of the rest. ``None``
+            keeps every piece (each then gets its own spectrum). (default:
+            ``0.1``)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
-                 info: Optional[Dict[str, Any]] = None):
+                 info: Optional[Dict[str, Any]] = None,
+                 max_hole_perimeter: Optional[float] = 0.5,
+                 min_piece_area: Optional[float] = 0.1):
         super().__init__()
         from torch_acs.experiment import RunConfig
         from torch_acs.experiment.data import pre_transform_for
@@ -136,6 +152,8 @@ class CorrespondenceModel(torch.nn.Module):
         self.net = net.eval()
         self.config = RunConfig.from_dict(config)
         self.info = dict(info or {})
+        self.max_hole_perimeter = max_hole_perimeter
+        self.min_piece_area = min_piece_area
         self.pre_transform = pre_transform_for(self.config, "test")
 
     @property
@@ -158,6 +176,12 @@ class CorrespondenceModel(torch.nn.Module):
         another map. ``data.vertex_map [N]`` is the canonical vertex of each
         vertex of ``mesh``. Vertices in no face get the map of their closest
         surface point, with a :class:`~torch_acs.geometry.MeshWarning`.
+
+        Then pieces smaller than ``min_piece_area`` lose their faces (their
+        vertices are mapped like vertices in no face) and holes up to
+        ``max_hole_perimeter`` are closed, each with a
+        :class:`~torch_acs.geometry.MeshWarning`; the vertices this adds come
+        after the canonical ones and ``vertex_map`` never points to them.
         """
         from torch_acs.experiment import with_input
 
@@ -167,10 +191,57 @@ class CorrespondenceModel(torch.nn.Module):
             canon = self._canonical(mesh, _warn)
             pos, index = torch.from_numpy(canon.pos), torch.from_numpy(canon.index)
             face = torch.from_numpy(canon.face.T.copy())
-        data = Data(pos=pos.to(torch.float32), face=face)
+        pos, face, _ = self._repaired(pos.detach().cpu().double().numpy(),
+                                      face.detach().cpu().numpy().T)
+        data = Data(pos=torch.from_numpy(pos).to(torch.float32),
+                    face=torch.from_numpy(face.T.copy()))
         data = with_input(self.pre_transform(data), self.config.input)
         data.vertex_map = index
         return data
+
+    def _repaired(self, pos: np.ndarray, face: np.ndarray):
+        """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
+        without the faces of pieces smaller than ``min_piece_area`` (their
+        vertices stay, in no face) and with the holes up to ``max_hole_perimeter``
+        closed (centres appended); ``notes``: what was done, for a warning."""
+        from torch_acs.geometry import face_areas
+        from torch_acs.geometry.canonical import face_components
+        from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length
+
+        notes = []
+        if self.min_piece_area is not None and len(face):
+            piece = face_components(face, len(pos))
+            area = np.bincount(piece, weights=face_areas(pos, face))
+            small = area < self.min_piece_area * area.max()
+            if small.any():
+                left_out = face[small[piece]]
+                face = face[~small[piece]]
+                notes.append(
+                    f"{int(small.sum())} of the mesh's {len(area)} connected pieces have less "
+                    f"than {self.min_piece_area:g} of the largest one's area and were left out "
+                    f"of the network's input (debris, props): their "
+                    f"{len(np.unique(left_out))} vertices get the map of the closest point of "
+                    f"the rest")
+        if self.max_hole_perimeter is None:
+            loops = boundary_loops(face, len(pos))
+            if loops:
+                notes.append(f"the mesh has {len(loops)} holes (boundary loops), left open "
+                             f"(max_hole_perimeter=None): the spectral features change over "
+                             f"the whole surface")
+            return pos, face, notes
+        limit = self.max_hole_perimeter * float(np.sqrt(face_areas(pos, face).sum()))
+        out = fill_holes(pos, face, limit)
+        if out.loops or out.skipped:
+            sizes = ", ".join(f"{loop_length(pos, loop):.3g}" for loop in out.loops[:8])
+            more = f" and {len(out.loops) - 8} more" if len(out.loops) > 8 else ""
+            note = (f"the mesh has {len(out.loops) + out.skipped} holes (boundary loops): "
+                    f"{len(out.loops)} up to {limit:.3g} long were closed before computing "
+                    f"the features" + (f" (perimeters {sizes}{more})" if out.loops else ""))
+            if out.skipped:
+                note += (f"; {out.skipped} longer stayed open: the map near them, and the "
+                         f"spectral features everywhere, are less reliable")
+            notes.append(note)
+        return out.pos, out.face, notes
 
     def _canonical(self, mesh: MeshLike, warn: bool = True):
         """:func:`~torch_acs.geometry.canonical.canonical_mesh` of ``mesh``, after
@@ -214,6 +285,8 @@ class CorrespondenceModel(torch.nn.Module):
         if canon.reoriented:
             notes.append(f"{canon.reoriented} faces of the mesh were wound against their "
                          f"neighbours and were reversed")
+        if warn:
+            notes += self._repaired(canon.pos, canon.face)[2]
         for note in notes if warn else ():
             warnings.warn(note, MeshWarning, stacklevel=4)
         return canon
@@ -318,8 +391,6 @@ class CorrespondenceModel(torch.nn.Module):
             pred = self._scores(shape, warn=False, is_canonical=not orient).argmax(dim=1)
         if refine is None:
             return pred[index]
-        import numpy as np
-
         from torch_acs.refine import laplacian_basis, zoomout
 
         start_map = pred.numpy().copy()
@@ -435,7 +506,9 @@ class CorrespondenceModel(torch.nn.Module):
 
     def extra_repr(self) -> str:
         keys = ("trained_on", "epochs", "faust_r_test")
-        return ", ".join(f"{k}={self.info[k]!r}" for k in keys if k in self.info)
+        shown = [f"{k}={self.info[k]!r}" for k in keys if k in self.info]
+        return ", ".join(shown + [f"max_hole_perimeter={self.max_hole_perimeter!r}",
+                                  f"min_piece_area={self.min_piece_area!r}"])
 
 
 def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: Dict[str, Any],

@@ -1,0 +1,164 @@
+"""The shipped FAUST model on scan defects: holes and debris.
+
+    python -m benchmarks scan-defects --out results/remesh/scan_defects.json
+
+Every FAUST test registration of ``--shapes`` is remeshed to about
+``--vertices`` vertices (another triangulation than training's, as in
+``benchmarks resolution``) and mapped by the shipped model:
+
+- ``closed``: as it is;
+- ``holes r=R``: ``--holes`` holes cut at vertices at least ``--hole-spacing``
+  apart (seeded), each the faces within ``R`` metres of its centre vertex, the
+  vertices left in no face removed; mapped with the model's default hole
+  filling (``filled``) and with ``max_hole_perimeter=None`` (``open``);
+- ``debris``: a sphere of radius ``--debris-radius`` added 30-50 cm beside the
+  body (a second connected piece, as a scanned prop or floor patch); mapped
+  with the model's default (``left out``: pieces under a tenth of the largest
+  one's area lose their faces) and with ``min_piece_area=None`` (``kept``: the
+  sphere is a piece of the input with its own spectrum).
+
+Princeton protocol on the template over the body's vertices (errors over
+sqrt(area)); labels carried by closest point.  Each condition's row pools its
+shapes; ``per_shape`` holds every shape's mean errors and the holes found.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+import torch
+from torch_geometric.data import Data
+
+from benchmarks.report import script_command, write_json
+
+
+def spaced_vertices(pos: np.ndarray, count: int, spacing: float, seed: int) -> np.ndarray:
+    """``count`` vertex indices, drawn in a seeded random order, each at least
+    ``spacing`` from those drawn before (fewer if the mesh has no room)."""
+    chosen = []
+    for v in np.random.default_rng(seed).permutation(len(pos)):
+        if all(np.linalg.norm(pos[v] - pos[c]) >= spacing for c in chosen):
+            chosen.append(int(v))
+            if len(chosen) == count:
+                break
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def cut_holes(pos: np.ndarray, face: np.ndarray, centres: np.ndarray, radius: float):
+    """``(pos, face, kept)``: the mesh without the faces that have a vertex within
+    ``radius`` of a centre point, and without the vertices then in no face;
+    ``kept [N']`` are the original indices of the vertices left."""
+    near = np.zeros(len(pos), dtype=bool)
+    for c in np.atleast_2d(centres):
+        near |= np.linalg.norm(pos - c, axis=1) <= radius
+    face = face[~near[face].any(axis=1)]
+    kept = np.unique(face)
+    new_index = np.full(len(pos), -1, dtype=np.int64)
+    new_index[kept] = np.arange(len(kept))
+    return pos[kept], new_index[face], kept
+
+
+def with_debris(pos: np.ndarray, face: np.ndarray, radius: float, seed: int):
+    """``(pos, face)`` with an icosphere of ``radius`` placed 30-50 cm beyond the
+    body along a seeded random horizontal direction (+y is up); the body's
+    vertices and faces come first."""
+    from torch_acs.geometry import primitives
+
+    rng = np.random.default_rng(seed)
+    angle = rng.uniform(0, 2 * np.pi)
+    direction = np.array([np.cos(angle), 0.0, np.sin(angle)])
+    far = pos[np.argmax(pos @ direction)]
+    centre = far + direction * (radius + rng.uniform(0.3, 0.5))
+    sphere_pos, sphere_face = primitives.icosphere(3)
+    return (np.concatenate([pos, centre + radius * sphere_pos]),
+            np.concatenate([face, sphere_face + len(pos)]))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--shapes", type=int, nargs="+", default=list(range(80, 90)),
+                   help="FAUST registrations (test shapes are 80-99)")
+    p.add_argument("--vertices", type=int, default=3000)
+    p.add_argument("--holes", type=int, default=3)
+    p.add_argument("--hole-radius", type=float, nargs="+", default=[0.04, 0.06])
+    p.add_argument("--hole-spacing", type=float, default=0.3)
+    p.add_argument("--debris-radius", type=float, default=0.03)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="JSON report")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from benchmarks.resolution import remeshed_shape
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.geometry.holes import boundary_loops
+    from torch_acs.metrics import GeodesicDistances, princeton_scores
+    from torch_acs.pretrained import faust_correspondence
+
+    model = faust_correspondence()
+    _, template = model._reference(None)
+    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    collected, per_shape, seconds = {}, [], []
+
+    def run(key, name, pos, face, target, body=None, fill=True, drop=True):
+        model.max_hole_perimeter = 0.5 if fill else None
+        model.min_piece_area = 0.1 if drop else None
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            pred = model.predict(Data(pos=torch.tensor(pos, dtype=torch.float32),
+                                      face=torch.from_numpy(face.T.copy())))
+        seconds.append(time.perf_counter() - t0)
+        pred = pred if body is None else pred[:body]
+        collected.setdefault(key, ([], []))
+        collected[key][0].append(pred)
+        collected[key][1].append(target)
+        error = princeton_scores(pred, target, geodesic)["mean_error"]
+        print(f"{name} {key}: mean error {error:.4f}", flush=True)
+        return error
+
+    for index in args.shapes:
+        reg = load_faust_mesh(index)
+        mesh, labels = remeshed_shape(reg.pos.double().numpy(), reg.face.numpy().T,
+                                      args.vertices, seed=args.seed + index)
+        pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+        name = f"tr_reg_{index:03d}"
+        row = {"name": name, "vertices": len(pos), "mean_error": {}, "holes": {}}
+        row["mean_error"]["closed"] = run("closed", name, pos, face, labels)
+        centres = pos[spaced_vertices(pos, args.holes, args.hole_spacing, args.seed + index)]
+        for radius in args.hole_radius:
+            cut_pos, cut_face, kept = cut_holes(pos, face, centres, radius)
+            loops = boundary_loops(cut_face, len(cut_pos))
+            row["holes"][f"r={radius:g}"] = {"loops": len(loops),
+                                             "vertices_removed": len(pos) - len(kept)}
+            for fill in (True, False):
+                key = f"holes r={radius:g} " + ("filled" if fill else "open")
+                row["mean_error"][key] = run(key, name, cut_pos, cut_face, labels[kept],
+                                             fill=fill)
+        debris_pos, debris_face = with_debris(pos, face, args.debris_radius, args.seed + index)
+        for drop in (True, False):
+            key = "debris " + ("left out" if drop else "kept")
+            row["mean_error"][key] = run(key, name, debris_pos, debris_face, labels,
+                                         body=len(pos), drop=drop)
+        per_shape.append(row)
+    model.max_hole_perimeter, model.min_piece_area = 0.5, 0.1
+    rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
+            for key, (preds, targets) in collected.items()}
+    for key, r in rows.items():
+        print(f"{key:>22}: mean {r['mean_error']:.4f}, acc@0 {100 * r['acc_0']:.2f} %, "
+              f"acc@0.05 {100 * r['acc_0.05']:.2f} %")
+    result = {"command": script_command(argv, "scan-defects"), "shapes": args.shapes,
+              "vertices": args.vertices, "holes": args.holes, "hole_radius": args.hole_radius,
+              "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
+              "seed": args.seed, "threads": args.threads, "model": repr(model),
+              "seconds_per_map_median": float(np.median(seconds)), "rows": rows,
+              "per_shape": per_shape}
+    if args.out:
+        write_json(args.out, result)
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
