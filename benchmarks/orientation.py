@@ -33,36 +33,24 @@ import torch
 from torch_geometric.data import Data
 
 from benchmarks.report import script_command, write_json
+from benchmarks.shipped import add_shipped_arguments, load_shipped
 from torch_acs.metrics import princeton_scores, tear_fraction
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--dataset", default="faust_r")
+    add_shipped_arguments(p)
     p.add_argument("--yaw", type=float, nargs="+", default=[0, 90, 180, 270])
     p.add_argument("--zoomout-yaw", type=float, nargs="*", default=[0])
     p.add_argument("--zoomout-of", nargs="*", default=["raw", "orient"],
                    choices=["raw", "orient"], help="maps refined at --zoomout-yaw")
     p.add_argument("--refine", default="zoomout", choices=["zoomout", "symmetric-zoomout"],
                    help="refinement of the maps of --zoomout-of (as predict(refine=...))")
-    p.add_argument("--limit", type=int, default=None, help="first N test shapes only")
-    p.add_argument("--weights", default=None, help="weights file (default: the shipped one)")
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", default=None, help="JSON report")
     args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    from torch_acs.experiment import RunConfig, get_dataset
-    from torch_acs.metrics import GeodesicDistances
-    from torch_acs.pretrained import faust_correspondence, load_weights
     from torch_acs.pretrained.model import ZOOMOUT_K, rotate_about_y, turned_is_less_torn
     from torch_acs.refine import laplacian_basis, symmetric_zoomout, zoomout
 
-    model = faust_correspondence() if args.weights is None else load_weights(args.weights)
-    cfg = RunConfig(dataset=args.dataset, progress=False)
-    shapes, _, _ = get_dataset(args.dataset).loader(cfg, "test", None, None)
-    shapes = shapes[:args.limit] if args.limit else shapes
-    _, template = model._reference(None)
-    geodesic = GeodesicDistances(template.pos, template.face, progress=False)
+    model, shapes, template, geodesic = load_shipped(args)
     ref_basis = model._reference_basis(None)
     start, end, step = ZOOMOUT_K
     symmetry = model._reference_symmetry(None) if args.refine == "symmetric-zoomout" else None

@@ -276,6 +276,31 @@ def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, u
     # debris kept in the input, min_piece_area=None: 0.0217)
 
 
+def test_test_time_remeshes_average_probabilities(model, unseen, geodesic):
+    """predict(remeshes=R) averages the class probabilities of the deterministic remesh
+    and R - 1 jittered ones: the first equals the plain map, the average is a
+    distribution, reproducible, and on the unseen shape no worse than one remesh."""
+    mesh, truth = unseen
+    one = model.scores(mesh)
+    assert torch.equal(model.scores(mesh, remeshes=1), one)
+    three = model.scores(mesh, remeshes=3)
+    assert three.shape == one.shape
+    np.testing.assert_allclose(three.exp().sum(dim=1).numpy(), 1.0, rtol=1e-4)
+    pred = model.predict(mesh, remeshes=3)
+    assert torch.equal(pred, three.argmax(dim=1))
+    assert torch.equal(pred, model.predict(mesh, remeshes=3))  # seeded
+    single = scored(one.argmax(dim=1), truth, geodesic, "one remesh")[0]
+    averaged = scored(pred, truth, geodesic, "three remeshes")[0]
+    # measured here (2026-12-22): 0.0181 with one remesh, 0.0168 with three
+    assert averaged["mean_error"] < single["mean_error"] + 0.001, averaged["mean_error"]
+    # a jittered remesh alone gives another map (else the average would be no average)
+    jittered = model.prepare(mesh, _variant=1)
+    assert jittered.num_nodes != model.prepare(mesh).num_nodes
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="remeshes must be a positive int"):
+            model.predict(mesh, remeshes=bad)
+
+
 def test_weights_round_trip(model, tmp_path):
     from torch_acs.pretrained import export_weights
 

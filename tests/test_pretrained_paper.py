@@ -67,3 +67,10 @@ def test_refuses_another_triangulation(model):
         model.predict(mesh)
     assert model.info["connectivity"]["vertices"] == 6890
     assert model.info["connectivity"]["faces"] == 13776
+
+
+def test_no_test_time_remeshes_without_a_remeshing_model(model):
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    with pytest.raises(ValueError, match="remeshes > 1 needs a model that remeshes"):
+        model.predict(load_faust_mesh(85), remeshes=2)

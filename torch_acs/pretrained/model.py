@@ -161,7 +161,8 @@ class CorrespondenceModel(torch.nn.Module):
         """Number of reference vertices the network predicts."""
         return int(self.info["num_classes"])
 
-    def prepare(self, mesh: MeshLike, _warn: bool = True, _is_canonical: bool = False) -> Data:
+    def prepare(self, mesh: MeshLike, _warn: bool = True, _is_canonical: bool = False,
+                _variant: int = 0) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
         :func:`torch_acs.io.read_mesh` with its defaults; for other reading
@@ -195,9 +196,19 @@ class CorrespondenceModel(torch.nn.Module):
                                       face.detach().cpu().numpy().T)
         data = Data(pos=torch.from_numpy(pos).to(torch.float32),
                     face=torch.from_numpy(face.T.copy()))
-        data = with_input(self.pre_transform(data), self.config.input)
+        data = with_input(self._pre_transform(_variant)(data), self.config.input)
         data.vertex_map = index
         return data
+
+    def _pre_transform(self, variant: int):
+        """The pre-transform of remesh ``variant``: 0 is the deterministic remesh
+        (:attr:`pre_transform`), ``v >= 1`` a jittered one, seeded by ``v`` (made
+        anew for every mesh: a seeded remesher draws another remesh at each call)."""
+        if variant == 0:
+            return self.pre_transform
+        from torch_acs.experiment.data import pre_transform_for
+
+        return pre_transform_for(self.config, "test", variant)
 
     def _repaired(self, pos: np.ndarray, face: np.ndarray):
         """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
@@ -291,42 +302,63 @@ class CorrespondenceModel(torch.nn.Module):
             warnings.warn(note, MeshWarning, stacklevel=4)
         return canon
 
-    def _canonical_shape(self, mesh: MeshLike):
+    def _canonical_shape(self, mesh: MeshLike, warn: bool = True):
         """``(shape, index)``: the canonical mesh of ``mesh`` as a ``Data`` (``pos`` in
         the dtype given, exact: its positions are the input's) and the canonical
         vertex of each input vertex."""
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
-        canon = self._canonical(shape)
+        canon = self._canonical(shape, warn)
         dtype = shape.pos.dtype if shape.pos.dtype.is_floating_point else torch.float64
         return (Data(pos=torch.from_numpy(canon.pos).to(dtype),
                      face=torch.from_numpy(canon.face.T.copy())),
                 torch.from_numpy(canon.index))
 
-    def scores(self, mesh: MeshLike) -> Tensor:
-        """Class scores ``[N, num_classes]`` on the vertices of ``mesh`` as given."""
-        return self._scores(mesh, warn=True)
+    def scores(self, mesh: MeshLike, remeshes: int = 1) -> Tensor:
+        """Class scores ``[N, num_classes]`` on the vertices of ``mesh`` as given
+        (``remeshes``: as for :meth:`predict`; above 1 the scores are the log of
+        the mean class probabilities)."""
+        return self._scores(mesh, warn=True, remeshes=remeshes)
 
     @torch.no_grad()
-    def _scores(self, mesh: MeshLike, warn: bool, is_canonical: bool = False) -> Tensor:
+    def _scores(self, mesh: MeshLike, warn: bool, is_canonical: bool = False,
+                remeshes: int = 1) -> Tensor:
         """:meth:`scores`; ``is_canonical``: ``mesh`` is a canonical mesh (of
         :meth:`_canonical_shape`), which :meth:`prepare` need not compute again."""
+        from torch_acs.experiment.training import autocast
         from torch_acs.transforms.remesh import to_original_vertices
 
-        data = self.prepare(mesh, _warn=warn, _is_canonical=is_canonical)
+        self._check_remeshes(remeshes)
+        if remeshes > 1 and not is_canonical:  # one canonical mesh for all the remeshes
+            shape, index = self._canonical_shape(mesh, warn)
+            return self._scores(shape, False, True, remeshes)[index]
         device = next(self.net.parameters()).device
         self.net.eval()
-        from torch_acs.experiment.training import autocast
+        total = None
+        for variant in range(remeshes):
+            data = self.prepare(mesh, _warn=warn, _is_canonical=is_canonical, _variant=variant)
+            with autocast(self.config.precision, device):
+                out = self.net(data.to(device))
+            out = out.float()
+            if getattr(data, "orig_index", None) is not None:
+                out = to_original_vertices(out, data.orig_index, data.orig_bary)
+            out = out.cpu()[data.vertex_map.cpu()]
+            if remeshes == 1:
+                return out
+            total = out.softmax(dim=1) if total is None else total + out.softmax(dim=1)
+        return (total / remeshes).log()
 
-        with autocast(self.config.precision, device):
-            out = self.net(data.to(device))
-        out = out.float()
-        if getattr(data, "orig_index", None) is not None:
-            out = to_original_vertices(out, data.orig_index, data.orig_bary)
-        return out.cpu()[data.vertex_map.cpu()]
+    def _check_remeshes(self, remeshes: int) -> None:
+        if not isinstance(remeshes, int) or isinstance(remeshes, bool) or remeshes < 1:
+            raise ValueError(f"remeshes must be a positive int, got {remeshes!r}")
+        if remeshes > 1 and not (self.config.remesh and self.config.remesh_jitter > 0):
+            raise ValueError("remeshes > 1 needs a model that remeshes its input with a "
+                             "jittered edge length (config remesh and remesh_jitter > 0); this "
+                             f"one has remesh={self.config.remesh}, "
+                             f"remesh_jitter={self.config.remesh_jitter}")
 
     def predict(self, mesh: MeshLike, refine: Optional[str] = None,
                 reference: Optional[MeshLike] = None,
-                orient: Union[bool, str] = False) -> Tensor:
+                orient: Union[bool, str] = False, remeshes: int = 1) -> Tensor:
         """The corresponding reference vertex (0-based) of every vertex of
         ``mesh`` (a ``Data`` or a mesh file, as for :meth:`prepare`):
         LongTensor ``[N]``.
@@ -366,12 +398,22 @@ class CorrespondenceModel(torch.nn.Module):
         reference mesh, ``reference`` (a ``Data`` or a mesh file; default: the
         FAUST template ``tr_reg_000`` read from ``$TORCH_ACS_FAUST``, which
         cannot ship with the package).
+
+        ``remeshes=R`` (``R > 1``) averages the network's class probabilities
+        over ``R`` remeshes of the mesh: the deterministic one and ``R - 1``
+        with the jittered edge length of the model's training (seeded, so the
+        answer is reproducible). The remeshes see different triangulations of
+        one surface, and their errors partly cancel; it costs ``R`` network
+        passes (with ``orient``, ``R`` for the final map(s); the turn is
+        estimated with one remesh each). Measured in the README's
+        test-time-remeshing rows.
         """
         if refine not in (None, "zoomout", "symmetric-zoomout"):
             raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
                              f"{refine!r}")
         if orient not in (False, True, "auto"):
             raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
+        self._check_remeshes(remeshes)
         # Every step (the turn, the choice of "auto", the refinement) works on the
         # canonical mesh (seams welded, winding coherent and outward), and the map is
         # handed back to the vertices as given at the end.
@@ -381,14 +423,16 @@ class CorrespondenceModel(torch.nn.Module):
         if orient == "auto":
             _, ref = self._reference(reference)
             candidates = (shape, self._oriented(shape, reference))
-            maps = [self._scores(c, warn=False, is_canonical=c is shape).argmax(dim=1)
+            maps = [self._scores(c, warn=False, is_canonical=c is shape,
+                                 remeshes=remeshes).argmax(dim=1)
                     for c in candidates]
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
             if orient:
                 shape = self._oriented(shape, reference)
-            pred = self._scores(shape, warn=False, is_canonical=not orient).argmax(dim=1)
+            pred = self._scores(shape, warn=False, is_canonical=not orient,
+                                remeshes=remeshes).argmax(dim=1)
         if refine is None:
             return pred[index]
         from torch_acs.refine import laplacian_basis, zoomout
