@@ -274,6 +274,12 @@ def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, u
     assert float(apart.max()) < 0.15, float(apart.max())  # ~ the error of a body vertex
     # measured here (2026-12-22): body alone 0.0181, beside the debris 0.0181 (the
     # debris kept in the input, min_piece_area=None: 0.0217)
+    # ZoomOut's basis leaves the debris out as well (kept in it: 0.0186 against 0.0169)
+    refined_alone = model.predict(mesh, refine="symmetric-zoomout")
+    refined = model.predict(scan, refine="symmetric-zoomout")
+    a = scored(refined_alone, truth, geodesic, "refined alone")[0]["mean_error"]
+    b = scored(refined[:body], truth, geodesic, "refined beside debris")[0]["mean_error"]
+    assert b < a + 0.0005, (a, b)
 
 
 def test_test_time_remeshes_average_probabilities(model, unseen, geodesic):

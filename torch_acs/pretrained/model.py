@@ -210,11 +210,12 @@ class CorrespondenceModel(torch.nn.Module):
 
         return pre_transform_for(self.config, "test", variant)
 
-    def _repaired(self, pos: np.ndarray, face: np.ndarray):
+    def _repaired(self, pos: np.ndarray, face: np.ndarray, fill: bool = True):
         """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
         without the faces of pieces smaller than ``min_piece_area`` (their
-        vertices stay, in no face) and with the holes up to ``max_hole_perimeter``
-        closed (centres appended); ``notes``: what was done, for a warning."""
+        vertices stay, in no face) and, if ``fill``, with the holes up to
+        ``max_hole_perimeter`` closed (centres appended); ``notes``: what was
+        done, for a warning."""
         from torch_acs.geometry import face_areas
         from torch_acs.geometry.canonical import face_components
         from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length
@@ -233,6 +234,8 @@ class CorrespondenceModel(torch.nn.Module):
                     f"of the network's input (debris, props): their "
                     f"{len(np.unique(left_out))} vertices get the map of the closest point of "
                     f"the rest")
+        if not fill:
+            return pos, face, notes
         if self.max_hole_perimeter is None:
             loops = boundary_loops(face, len(pos))
             if loops:
@@ -438,8 +441,9 @@ class CorrespondenceModel(torch.nn.Module):
         from torch_acs.refine import laplacian_basis, zoomout
 
         start_map = pred.numpy().copy()
-        # vertices in no face have no basis entries: they keep the network's map
-        face_c = shape.face.numpy().T
+        # vertices in no face (and those of small pieces left out of the network's
+        # input) have no basis entries: they keep the network's map
+        face_c = self._repaired(shape.pos.double().numpy(), shape.face.numpy().T, fill=False)[1]
         keep = np.zeros(shape.num_nodes, dtype=bool)
         keep[face_c.ravel()] = True
         compact = np.cumsum(keep) - 1
