@@ -19,6 +19,8 @@ from .mesh import norm3
 
 
 class FilledMesh(NamedTuple):
+    """What :func:`fill_holes` returns."""
+
     pos: np.ndarray      # [N + H, 3]: the input's vertices, then one centre per filled hole
     face: np.ndarray     # [F + sum of the filled loops' lengths, 3]: the input's faces first
     loops: List[np.ndarray]  # the boundary loops that were filled (vertex indices, in order)
