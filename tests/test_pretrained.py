@@ -333,3 +333,30 @@ ACC_005_BOUND = 0.91
 REFINED_MEAN_ERROR_BOUND = 0.021
 REFINED_ACC_005_BOUND = 0.955
 REFINED_ACC_01_BOUND = 0.995
+
+
+def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path):
+    """``benchmarks predict`` and ``benchmarks scan-defects`` on one shape: the rows
+    are the Princeton scores of the model's own predict on it."""
+    import json
+
+    from benchmarks import predict as predict_cli
+    from benchmarks import scan_defects
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.metrics import princeton_scores
+
+    out = tmp_path / "predict.json"
+    predict_cli.main(["--dataset", "faust", "--limit", "1", "--remeshes", "1",
+                      "--out", str(out)])
+    row = json.loads(out.read_text())["rows"]["remeshes=1 refine=none"]
+    shape = load_faust_mesh(80)
+    direct = princeton_scores(model.predict(shape), torch.arange(6890), geodesic)
+    assert row["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
+    out = tmp_path / "defects.json"
+    scan_defects.main(["--shapes", "85", "--hole-radius", "0.06", "--out", str(out)])
+    result = json.loads(out.read_text())
+    errors = result["per_shape"][0]["mean_error"]
+    assert set(errors) == {"closed", "holes r=0.06 filled", "holes r=0.06 open",
+                           "debris left out", "debris kept"}
+    assert errors["holes r=0.06 filled"] < errors["holes r=0.06 open"]
+    assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])
