@@ -97,13 +97,14 @@ def main(argv=None):
     from torch_acs.pretrained import faust_correspondence
 
     model = faust_correspondence()
+    defaults = model.max_hole_perimeter, model.min_piece_area
     _, template = model._reference(None)
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     collected, per_shape, seconds = {}, [], []
 
     def run(key, name, pos, face, target, body=None, fill=True, drop=True):
-        model.max_hole_perimeter = 0.5 if fill else None
-        model.min_piece_area = 0.1 if drop else None
+        model.max_hole_perimeter = defaults[0] if fill else None
+        model.min_piece_area = defaults[1] if drop else None
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -142,7 +143,7 @@ def main(argv=None):
             row["mean_error"][key] = run(key, name, debris_pos, debris_face, labels,
                                          body=len(pos), drop=drop)
         per_shape.append(row)
-    model.max_hole_perimeter, model.min_piece_area = 0.5, 0.1
+    model.max_hole_perimeter, model.min_piece_area = defaults
     rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
             for key, (preds, targets) in collected.items()}
     for key, r in rows.items():

@@ -240,12 +240,12 @@ def test_holes_are_closed_before_the_features(model, unseen, geodesic):
     closed = scored(model.predict(mesh)[kept], truth[kept], geodesic, "no holes")[0]
     with pytest.warns(UserWarning, match="3 holes .*: 3 up to .* were closed"):
         filled = scored(model.predict(holed), truth[kept], geodesic, "holes filled")[0]
-    model.max_hole_perimeter = None
+    default, model.max_hole_perimeter = model.max_hole_perimeter, None
     try:
         with pytest.warns(UserWarning, match="left open"):
             left_open = scored(model.predict(holed), truth[kept], geodesic, "holes open")[0]
     finally:
-        model.max_hole_perimeter = 0.5
+        model.max_hole_perimeter = default
     # measured here (2026-12-22): no holes 0.0178, filled 0.0179, open 0.0488
     assert filled["mean_error"] < closed["mean_error"] + 0.005, filled["mean_error"]
     assert left_open["mean_error"] > filled["mean_error"] + 0.01, left_open["mean_error"]
