@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from torch_acs.geometry import primitives
-from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length
-from torch_acs.geometry.mesh import face_normals, mesh_edges
+from torch_acs.geometry.holes import (boundary_loops, ear_triangulation, fill_holes,
+                                     loop_length, unpinched, vertex_fans)
+from torch_acs.geometry.mesh import face_areas, face_normals, mesh_edges, vertex_normals
 
 
 def cut(face, centres, rings=1):
@@ -44,7 +45,8 @@ def test_closed_surfaces_have_no_boundary(ring):
     assert len(out.pos) == len(pos) and out.loops == [] and out.skipped == 0
 
 
-def test_holes_are_found_filled_and_wound_like_their_surroundings(ring):
+@pytest.mark.parametrize("method", ["fan", "ears"])
+def test_holes_are_found_filled_and_wound_like_their_surroundings(ring, method):
     pos, face = ring
     holed = cut(face, [0, 205, 512])
     loops = boundary_loops(holed, len(pos))
@@ -53,9 +55,9 @@ def test_holes_are_found_filled_and_wound_like_their_surroundings(ring):
         edges = set(map(tuple, half_edges(holed)))
         assert all((a, b) in edges for a, b in zip(loop, np.roll(loop, -1)))
         assert all((b, a) not in edges for a, b in zip(loop, np.roll(loop, -1)))
-    out = fill_holes(pos, holed, max_length=10.0)
+    out = fill_holes(pos, holed, max_length=10.0, method=method)
     assert len(out.loops) == 3 and out.skipped == 0
-    assert len(out.pos) == len(pos) + 3
+    assert len(out.pos) == len(pos) + (3 if method == "fan" else 0)
     np.testing.assert_array_equal(out.face[:len(holed)], holed)
     assert_closed_and_coherent(out.face, len(out.pos))
     # the torus again: V - E + F = 0 (V: the vertices still in a face)
@@ -63,7 +65,7 @@ def test_holes_are_found_filled_and_wound_like_their_surroundings(ring):
     assert len(np.unique(out.face)) - len(count) + len(out.face) == 0
     # caps face outward like the torus: normal . (centre - nearest core-circle point) > 0
     caps = out.face[len(holed):]
-    centre = out.pos[caps[:, 2]]
+    centre = out.pos[caps].mean(axis=1)
     core = centre.copy()
     core[:, 2] = 0.0
     core[:, :2] *= 1.0 / np.linalg.norm(core[:, :2], axis=1, keepdims=True)
@@ -112,3 +114,115 @@ def test_holes_touching_at_a_vertex_are_left_alone():
     loops = boundary_loops(holed, len(pos))
     assert len(loops) == 1  # the outer rim only
     assert len(loops[0]) == 4 * (n - 1)
+
+
+def grid(n):
+    """An ``n`` x ``n`` planar vertex grid (spacing 1, z = 0), two triangles per
+    cell wound counter-clockwise seen from +z; face ``2 * (i * (n - 1) + j)`` and
+    the next are cell ``(i, j)``'s."""
+    ij = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), -1).reshape(-1, 2)
+    pos = np.concatenate([ij, np.zeros((len(ij), 1))], 1).astype(float)
+    face = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1
+            face += [[a, b, c], [a, c, d]]
+    return pos, np.array(face)
+
+
+def without_cells(n, face, cells):
+    drop = [2 * (i * (n - 1) + j) + k for i, j in cells for k in (0, 1)]
+    return np.delete(face, drop, axis=0)
+
+
+def inner_loop(face, num_nodes, n):
+    """The boundary loop that is not the grid's outer rim."""
+    loops = [lp for lp in boundary_loops(face, num_nodes) if len(lp) != 4 * (n - 1)]
+    assert len(loops) == 1
+    return loops[0]
+
+
+@pytest.mark.parametrize("cells", [
+    [(1, j) for j in range(1, 11)],                         # a slit 1 x 10 cells
+    [(i, 2) for i in range(2, 9)] + [(8, j) for j in range(3, 9)],  # an L, not convex
+    [(i, j) for i in range(3, 7) for j in range(3, 7) if (i - 4.5) ** 2 + (j - 4.5) ** 2 < 5],
+])
+def test_ears_tile_a_planar_hole_exactly(cells):
+    """On a plane the ear triangulation must tile the hole: facing +z like the
+    grid, no new vertex, total area = the hole's (an overlap or a reflex ear
+    would show as a triangle facing -z or as extra area)."""
+    n = 13
+    pos, face = grid(n)
+    holed = without_cells(n, face, cells)
+    loop = inner_loop(holed, len(pos), n)
+    caps = ear_triangulation(pos, loop, vertex_normals(pos, holed)[loop])
+    assert caps.shape == (len(loop) - 2, 3)
+    assert set(caps.ravel()) == set(loop.tolist())
+    assert (face_normals(pos, caps)[:, 2] > 0).all()
+    assert face_areas(pos, caps).sum() == pytest.approx(len(cells), rel=1e-12)
+    out = fill_holes(pos, holed, max_length=loop_length(pos, loop) + 0.5, method="ears")
+    (rim,) = boundary_loops(out.face, len(out.pos))  # the hole is closed, the rim is not
+    assert len(rim) == 4 * (n - 1)
+
+
+def test_ears_zip_a_slit_across_its_width_where_a_fan_spans_its_length():
+    n = 13
+    pos, face = grid(n)
+    holed = without_cells(n, face, [(1, j) for j in range(1, 11)])
+    ears = fill_holes(pos, holed, 30.0, method="ears")
+    fan = fill_holes(pos, holed, 30.0, method="fan")
+
+    def longest_new_edge(out):
+        caps = out.face[len(holed):]
+        p = out.pos[caps]
+        return np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max()
+
+    assert longest_new_edge(ears) <= np.sqrt(2) + 1e-12  # within one cell
+    assert longest_new_edge(fan) > 4.0                   # centre to the slit's ends
+
+
+def test_holes_touching_at_a_vertex_are_unpinched_then_fillable():
+    """Two holes sharing one grid vertex: it has two fans of faces, and
+    boundary_loops cannot say how the boundary goes on there.  unpinched drops
+    the smaller fan, after which the holes are one loop that fills to a
+    surface with only the grid's rim as boundary."""
+    n = 8
+    pos, face = grid(n)
+    holed = without_cells(n, face, [(2, 2), (3, 3), (3, 4)])  # (2,2) meets (3,3) at a corner
+    pinch = 3 * n + 3
+    fans = vertex_fans(holed, len(pos))
+    assert len(np.unique(fans[holed == pinch])) == 2
+    assert all(len(np.unique(fans[holed == v])) == 1 for v in range(len(pos)) if v != pinch)
+    assert len(boundary_loops(holed, len(pos))) == 1  # only the rim: the holes are skipped
+    keep = unpinched(pos, holed)
+    dropped = holed[~keep]
+    assert len(dropped) >= 1 and (dropped == pinch).any(axis=1).all()
+    # one fan keeps its faces (the larger; here the two have equal area)
+    area = face_areas(pos, holed)
+    at = (holed == pinch).any(axis=1)
+    assert (at & keep).any() and area[at & keep].sum() >= area[at & ~keep].sum()
+    rest = holed[keep]
+    out_degree = np.bincount(np.concatenate([rest[:, [0, 1]], rest[:, [1, 2]],
+                                             rest[:, [2, 0]]])[:, 0], minlength=len(pos))
+    assert len(boundary_loops(rest, len(pos))) == 2
+    out = fill_holes(pos, rest, max_length=20.0, method="ears")
+    (rim,) = boundary_loops(out.face, len(out.pos))
+    assert len(rim) == 4 * (n - 1) and out_degree.sum() == 3 * len(rest)
+    assert (face_normals(out.pos, out.face)[:, 2] > 0).all()
+    assert face_areas(out.pos, out.face).sum() == pytest.approx((n - 1) ** 2)
+
+
+def test_a_manifold_mesh_is_not_unpinched(ring):
+    pos, face = ring
+    holed = cut(face, [0, 205, 512])
+    assert unpinched(pos, holed).all()
+    assert unpinched(pos, face).all()
+
+
+def test_unpinched_keeps_the_larger_fan():
+    # vertex 0: an open fan of three triangles and, touching it only at 0, one triangle
+    angle = np.radians([0, 40, 80, 120, 200, 240])
+    pos = np.vstack([[0.0, 0.0, 0.0], np.stack([np.cos(angle), np.sin(angle), 0 * angle], 1)])
+    face = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 5, 6]])
+    np.testing.assert_array_equal(unpinched(pos, face), [True, True, True, False])
+    np.testing.assert_array_equal(unpinched(pos, face[[3, 0, 1, 2]]), [False, True, True, True])

@@ -194,6 +194,12 @@ def test_a_crashing_or_hanging_remesher_becomes_a_clear_error(monkeypatch):
         kept = RemeshTransform(100, on_failure="keep")(data.clone())
     assert torch.equal(kept.pos, data.pos) and torch.equal(kept.y, data.y)
     assert bool((kept.orig_bary.max(dim=1).values > 0.999).all())
+    # a vertex in no face is left out, as a remesh leaves it out, and mapped by closest point
+    stray = Data(pos=torch.cat([data.pos, data.pos[:1] + 0.01]), face=data.face)
+    with pytest.warns(MeshWarning, match="used as it is"):
+        kept = RemeshTransform(100, on_failure="keep")(stray)
+    assert torch.equal(kept.pos, data.pos) and kept.orig_num_nodes == len(pos) + 1
+    assert int(kept.orig_index[kept.orig_bary[-1].argmax(), -1]) == 0
 
 
 def _botsch_failing_beyond_one_iteration(monkeypatch):

@@ -1,7 +1,7 @@
 """Mesh geometry in plain numpy/scipy: curvature, FEM operators, the ALBO."""
 from .albo import ALBO, albo_operators, angles
 from .curvature import PrincipalDirections, curvature_tensors, principal_directions
-from .holes import FilledMesh, boundary_loops, fill_holes
+from .holes import FilledMesh, boundary_loops, fill_holes, unpinched
 from .validation import MeshWarning, check_mesh, clean_mesh
 from .mesh import (face_areas, face_normals, mesh_edges, signed_dihedral_angles,
                    vertex_masses, vertex_normals)
@@ -10,7 +10,7 @@ __all__ = [
     "MeshWarning", "check_mesh", "clean_mesh",
     "ALBO", "albo_operators", "angles",
     "PrincipalDirections", "curvature_tensors", "principal_directions",
-    "FilledMesh", "boundary_loops", "fill_holes",
+    "FilledMesh", "boundary_loops", "fill_holes", "unpinched",
     "face_areas", "face_normals", "mesh_edges", "signed_dihedral_angles",
     "vertex_masses", "vertex_normals",
 ]

@@ -11,11 +11,11 @@ that (measured in the README).
 """
 from __future__ import annotations
 
-from typing import List, NamedTuple
+from typing import List, NamedTuple, Optional
 
 import numpy as np
 
-from .mesh import norm3
+from .mesh import norm3, vertex_normals
 
 
 class FilledMesh(NamedTuple):
@@ -39,11 +39,7 @@ def boundary_loops(face: np.ndarray, num_nodes: int) -> List[np.ndarray]:
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
     if not len(face):
         return []
-    half = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
-    n = np.int64(num_nodes)
-    key = half[:, 0] * n + half[:, 1]
-    reverse = half[:, 1] * n + half[:, 0]
-    boundary = half[~np.isin(reverse, key)]
+    boundary = _boundary_half_edges(face, num_nodes)
     if not len(boundary):
         return []
     out_degree = np.bincount(boundary[:, 0], minlength=num_nodes)
@@ -66,36 +62,162 @@ def boundary_loops(face: np.ndarray, num_nodes: int) -> List[np.ndarray]:
     return loops
 
 
+def _boundary_half_edges(face: np.ndarray, num_nodes: int) -> np.ndarray:
+    """``[B, 2]``: the half-edges ``a -> b`` of ``face`` whose reverse is in no face."""
+    half = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+    n = np.int64(num_nodes)
+    return half[~np.isin(half[:, 1] * n + half[:, 0], half[:, 0] * n + half[:, 1])]
+
+
+def vertex_fans(face: np.ndarray, num_nodes: int) -> np.ndarray:
+    """``[F, 3]``: for every corner ``face[f, c]``, a label of its fan, the faces
+    around that vertex connected through edges at it.  A manifold vertex has
+    one fan; where surfaces touch at a vertex (a pinch) it has several."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    corners = np.arange(face.size).reshape(-1, 3)
+    n = np.int64(num_nodes)
+    # each corner touches two edges at its vertex; corners sharing one are in one fan
+    key = np.concatenate([face * n + np.roll(face, -1, axis=1),
+                          face * n + np.roll(face, 1, axis=1)]).ravel()
+    corner = np.concatenate([corners, corners]).ravel()
+    order = np.argsort(key, kind="stable")
+    same = key[order][1:] == key[order][:-1]
+    a, b = corner[order][:-1][same], corner[order][1:][same]
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(face.size, face.size))
+    return connected_components(graph, directed=False)[1].reshape(-1, 3)
+
+
+def unpinched(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """``[F]`` bool: the faces to keep so that no boundary vertex is a pinch.
+
+    Where holes touch at a vertex (a vertex with several fans, at least one
+    of them open), :func:`boundary_loops` cannot tell how the boundary goes
+    on, so those holes could not be closed.  Of the fans at such a vertex
+    only the one of largest area keeps its faces; this repeats until no
+    such vertex is left (each round only removes faces).  Pinches where
+    closed surfaces touch have no boundary and stay."""
+    from .mesh import face_areas
+
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    keep = np.ones(len(face), dtype=bool)
+    area = face_areas(np.asarray(pos, dtype=np.float64), face)
+    while keep.any():
+        index = np.flatnonzero(keep)
+        sub = face[index]
+        out_degree = np.bincount(_boundary_half_edges(sub, len(pos))[:, 0], minlength=len(pos))
+        pinched = out_degree > 1
+        if not pinched.any():
+            break
+        fan = vertex_fans(sub, len(pos))
+        at = pinched[sub]                                        # [F', 3] corners at a pinch
+        fan_area = np.bincount(fan[at], weights=np.repeat(area[index], 3).reshape(-1, 3)[at],
+                               minlength=sub.size)
+        # the largest fan of each pinched vertex: order corners by (vertex, area)
+        vertex, label = sub[at], fan[at]
+        order = np.lexsort((-fan_area[label], vertex))
+        first = np.r_[True, vertex[order][1:] != vertex[order][:-1]]
+        largest = np.zeros(sub.size, dtype=bool)
+        largest[label[order][first]] = True
+        drop = (at & ~largest[fan]).any(axis=1)
+        keep[index[drop]] = False
+    return keep
+
+
 def loop_length(pos: np.ndarray, loop: np.ndarray) -> float:
     """Length of the closed polygon ``pos[loop]``."""
     p = pos[loop]
     return float(norm3(np.roll(p, -1, axis=0) - p).sum())
 
 
-def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float) -> FilledMesh:
+def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float,
+               method: str = "fan") -> FilledMesh:
     """Close every boundary loop (:func:`boundary_loops`) no longer than
-    ``max_length`` with a fan of triangles from a new vertex at the loop's
-    centre (the length-weighted mean of its edges' midpoints), wound like the
-    faces around it.
+    ``max_length``, the caps wound like the faces around them.
 
-    The caps are flat-ish fans meant for a remesher to even out, not a
-    reconstruction of the missing surface; loops longer than ``max_length``
-    (the rim of a partial scan) stay open."""
+    ``method="fan"``: a fan of triangles from a new vertex at the loop's
+    centre (the length-weighted mean of its edges' midpoints).
+    ``method="ears"``: no new vertex; :func:`ear_triangulation` of the loop,
+    which zips long narrow holes (slits) shut across their width where a
+    fan's triangles would span their length (a fan where no ear triangulation
+    exists without repeating an edge of the mesh).
+
+    The caps are meant for a remesher to even out, not a reconstruction of
+    the missing surface; loops longer than ``max_length`` (the rim of a
+    partial scan) stay open."""
+    if method not in ("fan", "ears"):
+        raise ValueError(f"method must be 'fan' or 'ears', got {method!r}")
     pos = np.asarray(pos, dtype=np.float64)
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
     loops = boundary_loops(face, len(pos))
     filled, centres, caps = [], [], []
+    normals = edges = None
+    if method == "ears" and loops:
+        normals = vertex_normals(pos, face)
+        edges = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
     for loop in loops:
         if len(loop) < 3 or loop_length(pos, loop) > max_length:
             continue
-        p, q = pos[loop], pos[np.roll(loop, -1)]
-        weight = norm3(q - p)
-        centre = len(pos) + len(centres)
-        centres.append((weight[:, None] * (p + q) / 2).sum(axis=0) / max(weight.sum(), 1e-300))
-        # the boundary runs a -> b along its faces; the cap's triangle runs b -> a
-        caps.append(np.stack([np.roll(loop, -1), loop, np.full(len(loop), centre)], axis=1))
+        ears = None
+        if method == "ears":
+            on_loop = np.isin(edges, loop).all(axis=1)
+            ears = ear_triangulation(pos, loop, normals[loop], edges[on_loop])
+        if ears is not None:
+            caps.append(ears)
+        else:
+            p, q = pos[loop], pos[np.roll(loop, -1)]
+            weight = norm3(q - p)
+            centre = len(pos) + len(centres)
+            centres.append((weight[:, None] * (p + q) / 2).sum(axis=0)
+                           / max(weight.sum(), 1e-300))
+            # the boundary runs a -> b along its faces; the cap's triangle runs b -> a
+            caps.append(np.stack([np.roll(loop, -1), loop, np.full(len(loop), centre)], axis=1))
         filled.append(loop)
     if not filled:
         return FilledMesh(pos, face, [], len(loops))
-    return FilledMesh(np.concatenate([pos, np.asarray(centres)]),
-                      np.concatenate([face] + caps), filled, len(loops) - len(filled))
+    if centres:
+        pos = np.concatenate([pos, np.asarray(centres)])
+    return FilledMesh(pos, np.concatenate([face] + caps), filled, len(loops) - len(filled))
+
+
+def ear_triangulation(pos: np.ndarray, loop: np.ndarray, normal: np.ndarray,
+                      edges: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
+    """``[L - 2, 3]``: a triangulation of the hole bounded by ``loop`` (in the
+    direction of :func:`boundary_loops`) with no new vertex, wound like the
+    surface around it; ``None`` if every way on would repeat an edge.
+
+    Greedy ear clipping: each step cuts off the corner ``(prev, v, next)``
+    whose new edge ``prev - next`` is shortest among the corners that are
+    convex, i.e. whose triangle faces the way the surface does at its three
+    vertices (``normal [L, 3]``, the surface normals there); if none is, the
+    shortest of all.  A new edge may not be one of ``edges [E, 2]`` (the
+    mesh's, where both ends are on the loop) nor one added before: that
+    would give an edge three faces.  A slit closes from its ends, across its
+    width."""
+    taken = set()
+    for a, b in (() if edges is None else np.asarray(edges).reshape(-1, 2).tolist()):
+        taken.add((min(a, b), max(a, b)))
+    remaining = list(range(len(loop)))
+    out = []
+    while len(remaining) > 3:
+        r = np.asarray(remaining)
+        prev, nxt = np.roll(r, 1), np.roll(r, -1)
+        a, b, c = pos[loop[nxt]], pos[loop[r]], pos[loop[prev]]  # the ear (next, v, prev)
+        tri = np.cross(b - a, c - a)
+        facing = np.einsum("ij,ij->i", tri, normal[r] + normal[prev] + normal[nxt])
+        new = [(min(p, q), max(p, q)) for p, q in zip(loop[prev].tolist(), loop[nxt].tolist())]
+        free = np.array([e not in taken for e in new])
+        if not free.any():
+            return None
+        length = np.where(free, norm3(a - c), np.inf)
+        if (free & (facing > 0)).any():
+            length = np.where(facing > 0, length, np.inf)
+        i = int(np.argmin(length))
+        taken.add(new[i])
+        out.append([loop[nxt[i]], loop[r[i]], loop[prev[i]]])
+        del remaining[i]
+    r = remaining
+    out.append([loop[r[2]], loop[r[1]], loop[r[0]]])
+    return np.asarray(out, dtype=np.int64)

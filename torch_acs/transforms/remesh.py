@@ -86,8 +86,9 @@ class RemeshTransform(BaseTransform):
         on_failure (str, optional): When the remesher crashes or hangs on a mesh
             (:class:`~torch_acs.geometry.remesh.RemeshError`, e.g. on some
             self-touching poses): ``"raise"`` it, or ``"keep"`` the mesh as it is
-            with a :class:`~torch_acs.geometry.validation.MeshWarning` (the maps
-            are then the identity). (default: :obj:`"raise"`)
+            with a :class:`~torch_acs.geometry.validation.MeshWarning`, less its
+            vertices in no face (the maps are then the identity on the rest
+            and the closest surface point for those). (default: :obj:`"raise"`)
         fallback (bool, optional): Before giving up on a mesh, redo the remesh
             one iteration per call
             (:func:`~torch_acs.geometry.remesh.isotropic_remesh`'s fallback,
@@ -143,7 +144,11 @@ class RemeshTransform(BaseTransform):
                 raise
             warnings.warn(f"{error}; on_failure='keep': this mesh is used as it is",
                           MeshWarning, stacklevel=2)
-            new_pos, new_face = pos, face
+            # as a remesh would, leave out the vertices in no face (mapped by closest point)
+            used = np.unique(face)
+            renumber = np.full(len(pos), -1, dtype=np.int64)
+            renumber[used] = np.arange(len(used))
+            new_pos, new_face = pos[used], renumber[face]
 
         y = getattr(data, "y", None)
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
