@@ -1,4 +1,4 @@
-"""The shipped FAUST model on scan defects: holes and debris.
+"""The shipped FAUST model on scan defects: holes, debris and partial scans.
 
     python -m benchmarks scan-defects --out results/remesh/scan_defects.json
 
@@ -15,7 +15,13 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
   body (a second connected piece, as a scanned prop or floor patch); mapped
   with the model's default (``left out``: pieces under a tenth of the largest
   one's area lose their faces) and with ``min_piece_area=None`` (``kept``: the
-  sphere is a piece of the input with its own spectrum).
+  sphere is a piece of the input with its own spectrum);
+- ``partial V views``: what ``V`` orthographic views spaced evenly about the
+  vertical axis (the first at a seeded random turn) record together, the faces
+  each view sees front-on and unoccluded (:func:`visible_faces`); a single view
+  leaves one long rim, more views leave slits at grazing angles and small holes
+  where the body hides itself.  Mapped with the model's default (every hole
+  closed) and with ``max_hole_perimeter=--partial-limit`` (longer rims open).
 
 Princeton protocol on the template over the body's vertices (errors over
 sqrt(area)); labels carried by closest point.  Each condition's row pools its
@@ -53,11 +59,55 @@ def cut_holes(pos: np.ndarray, face: np.ndarray, centres: np.ndarray, radius: fl
     near = np.zeros(len(pos), dtype=bool)
     for c in np.atleast_2d(centres):
         near |= np.linalg.norm(pos - c, axis=1) <= radius
-    face = face[~near[face].any(axis=1)]
+    return face_subset(pos, face, ~near[face].any(axis=1))
+
+
+def face_subset(pos: np.ndarray, face: np.ndarray, keep: np.ndarray):
+    """``(pos, face, kept)``: the mesh of the faces where ``keep [F]`` holds, without
+    the vertices then in no face; ``kept [N']`` are the original indices of the
+    vertices left."""
+    face = face[keep]
     kept = np.unique(face)
     new_index = np.full(len(pos), -1, dtype=np.int64)
     new_index[kept] = np.arange(len(kept))
     return pos[kept], new_index[face], kept
+
+
+def visible_faces(pos: np.ndarray, face: np.ndarray, direction, cell: float = 0.0025,
+                  tolerance: float = 0.015) -> np.ndarray:
+    """``[F]`` bool: the faces a single-view scanner looking along ``-direction``
+    (orthographic; ``direction`` points from the body to the camera) records:
+    front-facing, with all three vertices unoccluded.
+
+    Occlusion by a depth buffer of ``cell``-sized pixels over points sampled
+    on every face at about half a pixel apart: a vertex is seen if no sampled
+    point of the pixel it falls in lies more than ``tolerance`` closer to the
+    camera."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    u = np.cross(d, [0.0, 1.0, 0.0] if abs(d[1]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    frame = np.stack([u, np.cross(d, u), d], axis=1)          # [3, 3]: image x, y, depth
+    local = pos @ frame
+    tri = local[face]                                         # [F, 3, 3]
+    edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max()
+    n = max(1, int(np.ceil(edge / (cell / 2))))
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    inside = i + j <= n
+    bary = np.stack([i[inside], j[inside], n - i[inside] - j[inside]], axis=1) / n
+    points = np.einsum("sc,fcd->fsd", bary, tri).reshape(-1, 3)
+    lo = local[:, :2].min(axis=0)
+    shape = np.ceil((local[:, :2].max(axis=0) - lo) / cell).astype(np.int64) + 1
+
+    def pixel(xy):
+        ij = np.clip(((xy - lo) / cell).astype(np.int64), 0, shape - 1)
+        return ij[:, 0] * shape[1] + ij[:, 1]
+
+    nearest = np.full(int(shape.prod()), -np.inf)
+    np.maximum.at(nearest, pixel(points[:, :2]), points[:, 2])
+    seen = local[:, 2] >= nearest[pixel(local[:, :2])] - tolerance
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return (normal[:, 2] > 0) & seen[face].all(axis=1)
 
 
 def with_debris(pos: np.ndarray, face: np.ndarray, radius: float, seed: int):
@@ -85,6 +135,14 @@ def main(argv=None):
     p.add_argument("--hole-radius", type=float, nargs="+", default=[0.04, 0.06])
     p.add_argument("--hole-spacing", type=float, default=0.3)
     p.add_argument("--debris-radius", type=float, default=0.03)
+    p.add_argument("--views", type=int, nargs="+", default=[1, 2, 4],
+                   help="partial scans: the number of views of each")
+    p.add_argument("--partial-limit", type=float, default=2.0,
+                   help="partial scans are also mapped with max_hole_perimeter = this")
+    p.add_argument("--defects", nargs="+", choices=["holes", "debris", "partial"],
+                   default=["holes", "debris", "partial"])
+    p.add_argument("--hole-filling", choices=["fan", "ears"], default=None,
+                   help="the model's hole_filling (default: the model's own)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="JSON report")
@@ -92,18 +150,22 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     from benchmarks.resolution import remeshed_shape
     from torch_acs.datasets.faust import load_faust_mesh
-    from torch_acs.geometry.holes import boundary_loops
+    from torch_acs.geometry import face_areas
+    from torch_acs.geometry.holes import boundary_loops, loop_length, unpinched
     from torch_acs.metrics import GeodesicDistances, princeton_scores
     from torch_acs.pretrained import faust_correspondence
 
     model = faust_correspondence()
+    if args.hole_filling:
+        model.hole_filling = args.hole_filling
     defaults = model.max_hole_perimeter, model.min_piece_area
     _, template = model._reference(None)
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     collected, per_shape, seconds = {}, [], []
 
     def run(key, name, pos, face, target, body=None, fill=True, drop=True):
-        model.max_hole_perimeter = defaults[0] if fill else None
+        model.max_hole_perimeter = (defaults[0] if fill is True else None if fill is False
+                                    else fill)
         model.min_piece_area = defaults[1] if drop else None
         t0 = time.perf_counter()
         with warnings.catch_warnings():
@@ -125,10 +187,11 @@ def main(argv=None):
                                       args.vertices, seed=args.seed + index)
         pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
         name = f"tr_reg_{index:03d}"
-        row = {"name": name, "vertices": len(pos), "mean_error": {}, "holes": {}}
+        row = {"name": name, "vertices": len(pos), "mean_error": {}, "holes": {},
+               "partial": {}}
         row["mean_error"]["closed"] = run("closed", name, pos, face, labels)
         centres = pos[spaced_vertices(pos, args.holes, args.hole_spacing, args.seed + index)]
-        for radius in args.hole_radius:
+        for radius in args.hole_radius if "holes" in args.defects else ():
             cut_pos, cut_face, kept = cut_holes(pos, face, centres, radius)
             loops = boundary_loops(cut_face, len(cut_pos))
             row["holes"][f"r={radius:g}"] = {"loops": len(loops),
@@ -137,8 +200,26 @@ def main(argv=None):
                 key = f"holes r={radius:g} " + ("filled" if fill else "open")
                 row["mean_error"][key] = run(key, name, cut_pos, cut_face, labels[kept],
                                              fill=fill)
+        yaw = np.random.default_rng(args.seed + index).uniform(0, 2 * np.pi)
+        for views in args.views if "partial" in args.defects else ():
+            seen = np.zeros(len(face), dtype=bool)
+            for turn in yaw + 2 * np.pi * np.arange(views) / views:
+                seen |= visible_faces(pos, face, [np.sin(turn), 0.0, np.cos(turn)])
+            part_pos, part_face, kept = face_subset(pos, face, seen)
+            loops = boundary_loops(part_face[unpinched(part_pos, part_face)], len(part_pos))
+            row["partial"][f"{views} views"] = {
+                "yaw_degrees": float(np.degrees(yaw)), "vertices": len(kept),
+                "loops": len(loops),
+                "longest_loop_over_sqrt_area": float(
+                    max(loop_length(part_pos, loop) for loop in loops)
+                    / np.sqrt(face_areas(pos, face).sum())) if loops else 0.0}
+            for fill in (True, args.partial_limit):
+                key = f"partial {views} views" + (
+                    "" if fill is True else f", rims over {fill:g} sqrt(area) open")
+                row["mean_error"][key] = run(key, name, part_pos, part_face, labels[kept],
+                                             fill=fill)
         debris_pos, debris_face = with_debris(pos, face, args.debris_radius, args.seed + index)
-        for drop in (True, False):
+        for drop in (True, False) if "debris" in args.defects else ():
             key = "debris " + ("left out" if drop else "kept")
             row["mean_error"][key] = run(key, name, debris_pos, debris_face, labels,
                                          body=len(pos), drop=drop)
@@ -152,6 +233,8 @@ def main(argv=None):
     result = {"command": script_command(argv, "scan-defects"), "shapes": args.shapes,
               "vertices": args.vertices, "holes": args.holes, "hole_radius": args.hole_radius,
               "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
+              "views": args.views, "partial_limit": args.partial_limit,
+              "defects": args.defects,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,
               "per_shape": per_shape}

@@ -238,7 +238,7 @@ def test_holes_are_closed_before_the_features(model, unseen, geodesic):
     holed = Data(pos=torch.tensor(cut_pos, dtype=torch.float32),
                  face=torch.from_numpy(cut_face.T.copy()))
     closed = scored(model.predict(mesh)[kept], truth[kept], geodesic, "no holes")[0]
-    with pytest.warns(UserWarning, match="3 holes .*: 3 up to .* were closed"):
+    with pytest.warns(UserWarning, match="3 holes .*: 3 were closed"):
         filled = scored(model.predict(holed), truth[kept], geodesic, "holes filled")[0]
     default, model.max_hole_perimeter = model.max_hole_perimeter, None
     try:
@@ -246,9 +246,68 @@ def test_holes_are_closed_before_the_features(model, unseen, geodesic):
             left_open = scored(model.predict(holed), truth[kept], geodesic, "holes open")[0]
     finally:
         model.max_hole_perimeter = default
-    # measured here (2026-12-22): no holes 0.0178, filled 0.0179, open 0.0488
+    # measured here (2026-12-22): no holes 0.0178, filled 0.0182 (fans: 0.0179), open 0.0488
     assert filled["mean_error"] < closed["mean_error"] + 0.005, filled["mean_error"]
     assert left_open["mean_error"] > filled["mean_error"] + 0.01, left_open["mean_error"]
+
+
+def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
+    """What four horizontal views of the unseen shape record together (front-on,
+    unoccluded faces): slits at grazing angles, some touching at vertices.  By
+    default they are unpinched and zipped shut (ear clipping) and the map is
+    about the closed shape's; fans from each slit's centre span the slits'
+    length and cost several times more."""
+    from benchmarks.scan_defects import face_subset, visible_faces
+    from torch_acs.geometry.holes import boundary_loops, unpinched
+
+    mesh, truth = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    seen = np.zeros(len(face), dtype=bool)
+    for turn in np.radians([20, 110, 200, 290]):
+        seen |= visible_faces(pos, face, [np.sin(turn), 0, np.cos(turn)],
+                              cell=0.0025 * 1.3, tolerance=0.015 * 1.3)
+    part_pos, part_face, kept = face_subset(pos, face, seen)
+    # the test's premise: several holes, some touching at a vertex
+    assert len(boundary_loops(part_face[unpinched(part_pos, part_face)], len(part_pos))) > \
+        len(boundary_loops(part_face, len(part_pos))) > 3
+    scan = Data(pos=torch.tensor(part_pos, dtype=torch.float32),
+                face=torch.from_numpy(part_face.T.copy()))
+    closed = scored(model.predict(mesh)[kept], truth[kept], geodesic, "closed")[0]
+    with pytest.warns(UserWarning, match="holes of the mesh touch at vertices"):
+        zipped = scored(model.predict(scan), truth[kept], geodesic, "4 views, ears")[0]
+    default, model.hole_filling = model.hole_filling, "fan"
+    try:
+        fans = scored(model.predict(scan), truth[kept], geodesic, "4 views, fans")[0]
+    finally:
+        model.hole_filling = default
+    # measured here (2026-12-22): closed 0.0181, zipped 0.0207, fans 0.0390
+    assert zipped["mean_error"] < closed["mean_error"] + 0.006, zipped["mean_error"]
+    assert fans["mean_error"] > zipped["mean_error"] + 0.01, fans["mean_error"]
+
+
+def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):
+    """One view of the unseen shape leaves one rim of about 7 sqrt(area): it is
+    closed like any hole (the default) and the warning says the scan is partial;
+    with a finite max_hole_perimeter below it, it stays open."""
+    from benchmarks.scan_defects import face_subset, visible_faces
+    from torch_acs.geometry.holes import boundary_loops
+    from torch_acs.pretrained.model import PARTIAL_SCAN_RIM
+
+    mesh, _ = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    seen = visible_faces(pos, face, [0.0, 0.0, 1.0], cell=0.0025 * 1.3, tolerance=0.015 * 1.3)
+    part_pos, part_face, _ = face_subset(pos, face, seen)
+    closed_pos, closed_face, notes = model._repaired(part_pos, part_face)
+    assert boundary_loops(closed_face, len(closed_pos)) == []
+    assert any(f"longer than {PARTIAL_SCAN_RIM:g} sqrt(area): a large part" in n for n in notes)
+    default, model.max_hole_perimeter = model.max_hole_perimeter, PARTIAL_SCAN_RIM
+    try:
+        open_pos, open_face, notes = model._repaired(part_pos, part_face)
+    finally:
+        model.max_hole_perimeter = default
+    assert len(boundary_loops(open_face, len(open_pos))) >= 1
+    assert any("longer stayed open" in n for n in notes)
+    assert not any("a large part" in n for n in notes)
 
 
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,
@@ -353,10 +412,13 @@ def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path
     direct = princeton_scores(model.predict(shape), torch.arange(6890), geodesic)
     assert row["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
     out = tmp_path / "defects.json"
-    scan_defects.main(["--shapes", "85", "--hole-radius", "0.06", "--out", str(out)])
+    scan_defects.main(["--shapes", "85", "--hole-radius", "0.06", "--views", "4",
+                       "--out", str(out)])
     result = json.loads(out.read_text())
     errors = result["per_shape"][0]["mean_error"]
     assert set(errors) == {"closed", "holes r=0.06 filled", "holes r=0.06 open",
+                           "partial 4 views", "partial 4 views, rims over 2 sqrt(area) open",
                            "debris left out", "debris kept"}
     assert errors["holes r=0.06 filled"] < errors["holes r=0.06 open"]
+    assert errors["partial 4 views"] < errors["closed"] + 0.01
     assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])

@@ -114,6 +114,10 @@ def _read(path: MeshLike) -> Data:
     return read_mesh(path)
 
 
+#: Holes longer than this many sqrt(area) mean a partial scan (warned about).
+PARTIAL_SCAN_RIM = 2.0
+
+
 class CorrespondenceModel(torch.nn.Module):
     """A network and its run configuration: :meth:`predict` applies the
     configuration's pre-transform (remesh, operators, input features) to a
@@ -130,21 +134,29 @@ class CorrespondenceModel(torch.nn.Module):
             (:func:`torch_acs.geometry.holes.fill_holes`); ``None`` leaves every
             hole open. The networks were trained on closed bodies and their
             spectral input features change over the whole surface when it has a
-            hole. (default: ``0.5``, about 0.6 m on an adult body: a cut-off
-            foot or hand, an unscanned armpit or crown; the rim of a partial
-            scan is longer and stays open)
+            hole. (default: ``inf``, every hole: closing even the long rims
+            that two or four views around a body leave between them was
+            better than leaving them open on every scan measured, and made no
+            difference to single-view scans, which map at chance either way;
+            holes longer than 2 square roots of the area are named in the
+            warning as the sign of a partial scan)
         min_piece_area (float, optional): Connected pieces of the mesh with
             less than this fraction of the largest piece's area are left out of
             the network's input (scanned debris, props, floor fragments); their
             vertices get the map of the closest point of the rest. ``None``
             keeps every piece (each then gets its own spectrum). (default:
             ``0.1``)
+        hole_filling (str, optional): How holes are closed: ``"fan"`` (a fan
+            from a new vertex at each hole's centre) or ``"ears"`` (ear
+            clipping without new vertices, which zips slits across their
+            width); see :func:`~torch_acs.geometry.holes.fill_holes`.
+            (default: ``"ears"``)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
                  info: Optional[Dict[str, Any]] = None,
-                 max_hole_perimeter: Optional[float] = 0.5,
-                 min_piece_area: Optional[float] = 0.1):
+                 max_hole_perimeter: Optional[float] = float("inf"),
+                 min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears"):
         super().__init__()
         from torch_acs.experiment import RunConfig
         from torch_acs.experiment.data import pre_transform_for
@@ -154,6 +166,9 @@ class CorrespondenceModel(torch.nn.Module):
         self.info = dict(info or {})
         self.max_hole_perimeter = max_hole_perimeter
         self.min_piece_area = min_piece_area
+        if hole_filling not in ("fan", "ears"):
+            raise ValueError(f"hole_filling must be 'fan' or 'ears', got {hole_filling!r}")
+        self.hole_filling = hole_filling
         self.pre_transform = pre_transform_for(self.config, "test")
 
     @property
@@ -180,7 +195,9 @@ class CorrespondenceModel(torch.nn.Module):
 
         Then pieces smaller than ``min_piece_area`` lose their faces (their
         vertices are mapped like vertices in no face) and holes up to
-        ``max_hole_perimeter`` are closed, each with a
+        ``max_hole_perimeter`` are closed (where holes touch at a vertex, the
+        smaller fans of faces there are left out first:
+        :func:`~torch_acs.geometry.holes.unpinched`), each with a
         :class:`~torch_acs.geometry.MeshWarning`; the vertices this adds come
         after the canonical ones and ``vertex_map`` never points to them.
         """
@@ -218,7 +235,7 @@ class CorrespondenceModel(torch.nn.Module):
         done, for a warning."""
         from torch_acs.geometry import face_areas
         from torch_acs.geometry.canonical import face_components
-        from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length
+        from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length, unpinched
 
         notes = []
         if self.min_piece_area is not None and len(face):
@@ -243,17 +260,31 @@ class CorrespondenceModel(torch.nn.Module):
                              f"(max_hole_perimeter=None): the spectral features change over "
                              f"the whole surface")
             return pos, face, notes
-        limit = self.max_hole_perimeter * float(np.sqrt(face_areas(pos, face).sum()))
-        out = fill_holes(pos, face, limit)
+        keep = unpinched(pos, face)
+        if not keep.all():
+            notes.append(f"holes of the mesh touch at vertices: {int((~keep).sum())} faces there "
+                         f"(the smaller fans of faces around each such vertex) were left out so "
+                         f"that the holes can be closed")
+            face = face[keep]
+        root_area = float(np.sqrt(face_areas(pos, face).sum()))
+        limit = self.max_hole_perimeter * root_area
+        out = fill_holes(pos, face, limit, method=self.hole_filling)
         if out.loops or out.skipped:
-            sizes = ", ".join(f"{loop_length(pos, loop):.3g}" for loop in out.loops[:8])
-            more = f" and {len(out.loops) - 8} more" if len(out.loops) > 8 else ""
+            lengths = sorted((loop_length(pos, loop) for loop in out.loops), reverse=True)
+            sizes = ", ".join(f"{length:.3g}" for length in lengths[:8])
+            more = f" and {len(lengths) - 8} more" if len(lengths) > 8 else ""
+            up_to = f"up to {limit:.3g} long " if np.isfinite(limit) else ""
             note = (f"the mesh has {len(out.loops) + out.skipped} holes (boundary loops): "
-                    f"{len(out.loops)} up to {limit:.3g} long were closed before computing "
-                    f"the features" + (f" (perimeters {sizes}{more})" if out.loops else ""))
+                    f"{len(out.loops)} {up_to}were closed before computing the features"
+                    + (f" (perimeters {sizes}{more})" if out.loops else ""))
             if out.skipped:
                 note += (f"; {out.skipped} longer stayed open: the map near them, and the "
                          f"spectral features everywhere, are less reliable")
+            large = sum(length > PARTIAL_SCAN_RIM * root_area for length in lengths)
+            if large:
+                note += (f"; {large} of them longer than {PARTIAL_SCAN_RIM:g} sqrt(area): a "
+                         f"large part of the surface is missing (a partial scan), and the map "
+                         f"is unreliable (a single-view scan maps at about chance level)")
             notes.append(note)
         return out.pos, out.face, notes
 
@@ -556,7 +587,8 @@ class CorrespondenceModel(torch.nn.Module):
         keys = ("trained_on", "epochs", "faust_r_test")
         shown = [f"{k}={self.info[k]!r}" for k in keys if k in self.info]
         return ", ".join(shown + [f"max_hole_perimeter={self.max_hole_perimeter!r}",
-                                  f"min_piece_area={self.min_piece_area!r}"])
+                                  f"min_piece_area={self.min_piece_area!r}",
+                                  f"hole_filling={self.hole_filling!r}"])
 
 
 def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: Dict[str, Any],
