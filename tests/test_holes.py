@@ -202,12 +202,10 @@ def test_holes_touching_at_a_vertex_are_unpinched_then_fillable():
     at = (holed == pinch).any(axis=1)
     assert (at & keep).any() and area[at & keep].sum() >= area[at & ~keep].sum()
     rest = holed[keep]
-    out_degree = np.bincount(np.concatenate([rest[:, [0, 1]], rest[:, [1, 2]],
-                                             rest[:, [2, 0]]])[:, 0], minlength=len(pos))
     assert len(boundary_loops(rest, len(pos))) == 2
     out = fill_holes(pos, rest, max_length=20.0, method="ears")
     (rim,) = boundary_loops(out.face, len(out.pos))
-    assert len(rim) == 4 * (n - 1) and out_degree.sum() == 3 * len(rest)
+    assert len(rim) == 4 * (n - 1)
     assert (face_normals(out.pos, out.face)[:, 2] > 0).all()
     assert face_areas(out.pos, out.face).sum() == pytest.approx((n - 1) ** 2)
 
@@ -226,3 +224,46 @@ def test_unpinched_keeps_the_larger_fan():
     face = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 5, 6]])
     np.testing.assert_array_equal(unpinched(pos, face), [True, True, True, False])
     np.testing.assert_array_equal(unpinched(pos, face[[3, 0, 1, 2]]), [False, True, True, True])
+
+
+def test_ears_tile_random_simple_polygons():
+    """Star-shaped polygons with random radii (many reflex corners; simple since
+    no angular gap reaches pi): every ear triangulation must tile them, all
+    triangles facing +z, their areas summing to the polygon's."""
+    rng = np.random.default_rng(0)
+    tried = 0
+    while tried < 300:
+        k = int(rng.integers(5, 40))
+        angle = np.sort(rng.uniform(0, 2 * np.pi, k))
+        if np.diff(np.r_[angle, angle[0] + 2 * np.pi]).max() >= np.pi:
+            continue
+        tried += 1
+        radius = rng.uniform(0.2, 1.0, k)
+        xy = np.stack([radius * np.cos(angle), radius * np.sin(angle)], 1)
+        area = 0.5 * abs(np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1]))
+        pos = np.concatenate([xy[::-1], np.zeros((k, 1))], 1)  # a hole's loop runs clockwise
+        caps = ear_triangulation(pos, np.arange(k), np.tile([0.0, 0.0, 1.0], (k, 1)))
+        assert caps.shape == (k - 2, 3)
+        assert (face_normals(pos, caps)[:, 2] > 0).all(), (k, caps)
+        assert face_areas(pos, caps).sum() == pytest.approx(area, rel=1e-9)
+
+
+def test_an_ear_with_a_vertex_inside_is_not_cut():
+    # the corner (3, 4, 0) of this polygon is convex, but its triangle holds vertices 1 and 2
+    xy = np.array([[0.902, 0.241], [0.292, 0.129], [0.246, 0.124], [0.394, 0.893],
+                   [-0.694, -0.239]])
+    pos = np.concatenate([xy[::-1], np.zeros((5, 1))], 1)
+    caps = ear_triangulation(pos, np.arange(5), np.tile([0.0, 0.0, 1.0], (5, 1)))
+    assert (face_normals(pos, caps)[:, 2] > 0).all()
+
+
+@pytest.mark.parametrize("face", [
+    [[0, 1, 2], [1, 0, 3], [1, 0, 4]],  # a fin: edge 0-1 in three faces
+    [[0, 1, 2], [0, 1, 3]],             # two faces wound against each other
+])
+def test_unpinched_stops_where_a_boundary_vertex_has_one_fan(face):
+    """Boundary vertices with two outgoing boundary half-edges but one fan (a
+    non-manifold edge, or inconsistent winding) cannot be unpinched: nothing is
+    dropped, and it returns."""
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]], float)
+    assert unpinched(pos, np.array(face)).all()

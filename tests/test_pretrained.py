@@ -280,7 +280,7 @@ def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
         fans = scored(model.predict(scan), truth[kept], geodesic, "4 views, fans")[0]
     finally:
         model.hole_filling = default
-    # measured here (2026-12-22): closed 0.0181, zipped 0.0207, fans 0.0390
+    # measured here (2026-12-22): closed 0.0181, zipped 0.0213, fans 0.0390
     assert zipped["mean_error"] < closed["mean_error"] + 0.006, zipped["mean_error"]
     assert fans["mean_error"] > zipped["mean_error"] + 0.01, fans["mean_error"]
 
@@ -288,7 +288,7 @@ def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
 def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):
     """One view of the unseen shape leaves one rim of about 7 sqrt(area): it is
     closed like any hole (the default) and the warning says the scan is partial;
-    with a finite max_hole_perimeter below it, it stays open."""
+    with a finite max_hole_perimeter below it, it stays open, named as well."""
     from benchmarks.scan_defects import face_subset, visible_faces
     from torch_acs.geometry.holes import boundary_loops
     from torch_acs.pretrained.model import PARTIAL_SCAN_RIM
@@ -306,8 +306,7 @@ def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):
     finally:
         model.max_hole_perimeter = default
     assert len(boundary_loops(open_face, len(open_pos))) >= 1
-    assert any("longer stayed open" in n for n in notes)
-    assert not any("a large part" in n for n in notes)
+    assert any("longer stayed open" in n and "a large part" in n for n in notes)
 
 
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,

@@ -21,8 +21,8 @@ from .mesh import norm3, vertex_normals
 class FilledMesh(NamedTuple):
     """What :func:`fill_holes` returns."""
 
-    pos: np.ndarray      # [N + H, 3]: the input's vertices, then one centre per filled hole
-    face: np.ndarray     # [F + sum of the filled loops' lengths, 3]: the input's faces first
+    pos: np.ndarray      # [N + H, 3]: the input's vertices, then the centres of the fans
+    face: np.ndarray     # [F + caps, 3]: the input's faces first (a fan: L faces, ears: L - 2)
     loops: List[np.ndarray]  # the boundary loops that were filled (vertex indices, in order)
     skipped: int         # loops of boundary_loops left open (longer than max_length)
 
@@ -91,37 +91,45 @@ def vertex_fans(face: np.ndarray, num_nodes: int) -> np.ndarray:
 
 
 def unpinched(pos: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """``[F]`` bool: the faces to keep so that no boundary vertex is a pinch.
+    """``[F]`` bool: the faces to keep so that no vertex joins two open fans.
 
-    Where holes touch at a vertex (a vertex with several fans, at least one
-    of them open), :func:`boundary_loops` cannot tell how the boundary goes
-    on, so those holes could not be closed.  Of the fans at such a vertex
-    only the one of largest area keeps its faces; this repeats until no
-    such vertex is left (each round only removes faces).  Pinches where
-    closed surfaces touch have no boundary and stay."""
+    Where holes touch at a vertex (a vertex with two or more open fans of
+    faces), :func:`boundary_loops` cannot tell how the boundary goes on, so
+    those holes could not be followed or closed.  Of the open fans at such a
+    vertex only the one of largest area keeps its faces; this repeats until
+    no such vertex is left or a round removes nothing (a boundary vertex on a
+    non-manifold edge, whose faces form one fan, stays as it is).  Closed
+    fans (surfaces touching at the vertex) are kept."""
     from .mesh import face_areas
 
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
     keep = np.ones(len(face), dtype=bool)
     area = face_areas(np.asarray(pos, dtype=np.float64), face)
+    n = np.int64(len(pos))
     while keep.any():
         index = np.flatnonzero(keep)
         sub = face[index]
-        out_degree = np.bincount(_boundary_half_edges(sub, len(pos))[:, 0], minlength=len(pos))
-        pinched = out_degree > 1
+        boundary = _boundary_half_edges(sub, len(pos))
+        pinched = np.bincount(boundary[:, 0], minlength=len(pos)) > 1
         if not pinched.any():
             break
         fan = vertex_fans(sub, len(pos))
-        at = pinched[sub]                                        # [F', 3] corners at a pinch
+        # a fan is open if one of its corners starts a boundary half-edge
+        corner_out = np.isin(sub * n + np.roll(sub, -1, axis=1), boundary[:, 0] * n + boundary[:, 1])
+        open_fan = np.zeros(sub.size, dtype=bool)
+        open_fan[fan[corner_out]] = True
+        at = pinched[sub] & open_fan[fan]                         # [F', 3] in an open fan at a pinch
         fan_area = np.bincount(fan[at], weights=np.repeat(area[index], 3).reshape(-1, 3)[at],
                                minlength=sub.size)
-        # the largest fan of each pinched vertex: order corners by (vertex, area)
+        # the largest open fan of each pinched vertex: order corners by (vertex, -area)
         vertex, label = sub[at], fan[at]
         order = np.lexsort((-fan_area[label], vertex))
         first = np.r_[True, vertex[order][1:] != vertex[order][:-1]]
         largest = np.zeros(sub.size, dtype=bool)
         largest[label[order][first]] = True
         drop = (at & ~largest[fan]).any(axis=1)
+        if not drop.any():
+            break
         keep[index[drop]] = False
     return keep
 
@@ -157,13 +165,16 @@ def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float,
     if method == "ears" and loops:
         normals = vertex_normals(pos, face)
         edges = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+        on_any = np.zeros(len(pos), dtype=bool)
+        on_any[np.concatenate(loops)] = True
+        edges = edges[on_any[edges].all(axis=1)]  # only these can clash with a new edge
     for loop in loops:
         if len(loop) < 3 or loop_length(pos, loop) > max_length:
             continue
         ears = None
         if method == "ears":
-            on_loop = np.isin(edges, loop).all(axis=1)
-            ears = ear_triangulation(pos, loop, normals[loop], edges[on_loop])
+            ears = ear_triangulation(pos, loop, normals[loop],
+                                     edges[np.isin(edges, loop).all(axis=1)])
         if ears is not None:
             caps.append(ears)
         else:
@@ -182,42 +193,82 @@ def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float,
     return FilledMesh(pos, np.concatenate([face] + caps), filled, len(loops) - len(filled))
 
 
+#: Corners :func:`ear_triangulation` tests for emptiness per step, at most.
+MAX_EAR_CHECKS = 64
+
+
 def ear_triangulation(pos: np.ndarray, loop: np.ndarray, normal: np.ndarray,
                       edges: Optional[np.ndarray] = None) -> Optional[np.ndarray]:
     """``[L - 2, 3]``: a triangulation of the hole bounded by ``loop`` (in the
     direction of :func:`boundary_loops`) with no new vertex, wound like the
-    surface around it; ``None`` if every way on would repeat an edge.
+    surface around it; ``None`` if the greedy order below gets stuck where
+    every corner's new edge would repeat one.
 
     Greedy ear clipping: each step cuts off the corner ``(prev, v, next)``
-    whose new edge ``prev - next`` is shortest among the corners that are
-    convex, i.e. whose triangle faces the way the surface does at its three
-    vertices (``normal [L, 3]``, the surface normals there); if none is, the
-    shortest of all.  A new edge may not be one of ``edges [E, 2]`` (the
-    mesh's, where both ends are on the loop) nor one added before: that
-    would give an edge three faces.  A slit closes from its ends, across its
-    width."""
+    with the shortest new edge ``prev - next`` among the best class of
+    corners: first those that are convex (the triangle faces the way the
+    surface does at its three vertices, ``normal [L, 3]``) and empty (no
+    other vertex of the loop projects into the triangle within one edge
+    length of its plane), then the convex ones, then any.  A new edge may
+    not be one of ``edges [E, 2]`` (the mesh's, where both ends are on the
+    loop) nor one added before: that would give an edge three faces.  A
+    slit closes from its ends, across its width.  ``O(L^2)`` in all."""
     taken = set()
     for a, b in (() if edges is None else np.asarray(edges).reshape(-1, 2).tolist()):
         taken.add((min(a, b), max(a, b)))
-    remaining = list(range(len(loop)))
+    loop = np.asarray(loop, dtype=np.int64)
+    remaining = np.arange(len(loop))
     out = []
     while len(remaining) > 3:
-        r = np.asarray(remaining)
+        r = remaining
         prev, nxt = np.roll(r, 1), np.roll(r, -1)
         a, b, c = pos[loop[nxt]], pos[loop[r]], pos[loop[prev]]  # the ear (next, v, prev)
         tri = np.cross(b - a, c - a)
-        facing = np.einsum("ij,ij->i", tri, normal[r] + normal[prev] + normal[nxt])
-        new = [(min(p, q), max(p, q)) for p, q in zip(loop[prev].tolist(), loop[nxt].tolist())]
-        free = np.array([e not in taken for e in new])
-        if not free.any():
+        convex = np.einsum("ij,ij->i", tri, normal[r] + normal[prev] + normal[nxt]) > 0
+        length = norm3(a - c)
+        chosen, checks = None, 0
+        for i in np.lexsort((length, ~convex)):      # convex first, then by length
+            edge = tuple(sorted((int(loop[prev[i]]), int(loop[nxt[i]]))))
+            if edge in taken:
+                continue
+            if chosen is None:
+                chosen = (i, edge)                    # the fallback: convex or not, maybe not empty
+                if not convex[i]:
+                    break
+            if convex[i] and _empty(pos[loop[r]], a[i], b[i], c[i], i, len(r)):
+                chosen = (i, edge)
+                break
+            checks += 1
+            if not convex[i] or checks == MAX_EAR_CHECKS:
+                break
+        if chosen is None:
             return None
-        length = np.where(free, norm3(a - c), np.inf)
-        if (free & (facing > 0)).any():
-            length = np.where(facing > 0, length, np.inf)
-        i = int(np.argmin(length))
-        taken.add(new[i])
+        i, edge = chosen
+        taken.add(edge)
         out.append([loop[nxt[i]], loop[r[i]], loop[prev[i]]])
-        del remaining[i]
+        remaining = np.delete(remaining, i)
     r = remaining
     out.append([loop[r[2]], loop[r[1]], loop[r[0]]])
     return np.asarray(out, dtype=np.int64)
+
+
+def _empty(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, i: int,
+           count: int) -> bool:
+    """Whether no point of ``points [L, 3]`` but the triangle's own corners
+    (``i - 1, i, i + 1`` cyclically) projects inside triangle ``a b c`` within
+    its longest edge of the triangle's plane."""
+    others = np.ones(count, dtype=bool)
+    others[[(i - 1) % count, i, (i + 1) % count]] = False
+    q = points[others] - a
+    u, v = b - a, c - a
+    n = np.cross(u, v)
+    nn = float(n @ n)
+    if nn <= 0.0:
+        return True                                   # degenerate: nothing can lie inside
+    height = np.abs(q @ n) / np.sqrt(nn)
+    # barycentric coordinates of the projections
+    beta = np.cross(q, v) @ n / nn
+    gamma = np.cross(u, q) @ n / nn
+    inside = (beta >= 0) & (gamma >= 0) & (beta + gamma <= 1)
+    reach = max(float(norm3(u[None])[0]), float(norm3(v[None])[0]), float(norm3((b - c)[None])[0]))
+    return not (inside & (height <= reach)).any()

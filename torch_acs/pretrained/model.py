@@ -263,11 +263,13 @@ class CorrespondenceModel(torch.nn.Module):
         keep = unpinched(pos, face)
         if not keep.all():
             notes.append(f"holes of the mesh touch at vertices: {int((~keep).sum())} faces there "
-                         f"(the smaller fans of faces around each such vertex) were left out so "
-                         f"that the holes can be closed")
+                         f"(the smaller open fans of faces around each such vertex) were left "
+                         f"out so that the holes' rims can be followed")
             face = face[keep]
         root_area = float(np.sqrt(face_areas(pos, face).sum()))
-        limit = self.max_hole_perimeter * root_area
+        limit = (float("inf") if self.max_hole_perimeter == float("inf")
+                 else self.max_hole_perimeter * root_area)
+        rims = [loop_length(pos, loop) for loop in boundary_loops(face, len(pos))]
         out = fill_holes(pos, face, limit, method=self.hole_filling)
         if out.loops or out.skipped:
             lengths = sorted((loop_length(pos, loop) for loop in out.loops), reverse=True)
@@ -280,11 +282,12 @@ class CorrespondenceModel(torch.nn.Module):
             if out.skipped:
                 note += (f"; {out.skipped} longer stayed open: the map near them, and the "
                          f"spectral features everywhere, are less reliable")
-            large = sum(length > PARTIAL_SCAN_RIM * root_area for length in lengths)
+            large = sum(length > PARTIAL_SCAN_RIM * root_area for length in rims)
             if large:
-                note += (f"; {large} of them longer than {PARTIAL_SCAN_RIM:g} sqrt(area): a "
-                         f"large part of the surface is missing (a partial scan), and the map "
-                         f"is unreliable (a single-view scan maps at about chance level)")
+                note += (f"; {large} of the holes (closed or not) are longer than "
+                         f"{PARTIAL_SCAN_RIM:g} sqrt(area): a large part of the surface is "
+                         f"missing (a partial scan), and the map is unreliable (a single-view "
+                         f"scan maps at about chance level)")
             notes.append(note)
         return out.pos, out.face, notes
 

@@ -145,7 +145,7 @@ class RemeshTransform(BaseTransform):
             warnings.warn(f"{error}; on_failure='keep': this mesh is used as it is",
                           MeshWarning, stacklevel=2)
             # as a remesh would, leave out the vertices in no face (mapped by closest point)
-            used = np.unique(face)
+            used = np.unique(face) if len(face) else np.arange(len(pos))
             renumber = np.full(len(pos), -1, dtype=np.int64)
             renumber[used] = np.arange(len(used))
             new_pos, new_face = pos[used], renumber[face]
