@@ -29,6 +29,7 @@ from torch_acs.experiment import (RunConfig, build_run_model, load_checkpoint, l
                                   machine_info, predict, princeton_summary, with_input)
 from torch_acs.experiment.data import pre_transform_for
 from torch_acs.experiment.training import exact_hit_rate, targets
+from torch_acs.geometry.mesh import without_unused_vertices
 from torch_acs.utils.files import atomic_write, write_json
 
 
@@ -47,13 +48,9 @@ def cut_with_plane(data: Data, fraction: float, rng: np.random.Generator) -> Dat
     height = pos @ normal
     keep_vertex = height >= np.quantile(height, fraction)
     keep_face = keep_vertex[face].all(axis=1)
-    face = face[keep_face]
-    used = np.zeros(len(pos), bool)
-    used[face.ravel()] = True
-    new_index = -np.ones(len(pos), dtype=np.int64)
-    new_index[used] = np.arange(used.sum())
-    return Data(pos=torch.tensor(pos[used], dtype=torch.float32),
-                face=torch.tensor(new_index[face].T.copy()),
+    cut_pos, cut_face, used = without_unused_vertices(pos, face[keep_face])
+    return Data(pos=torch.tensor(cut_pos, dtype=torch.float32),
+                face=torch.tensor(cut_face.T.copy()),
                 y=data.y[torch.from_numpy(used)], name=f"{data.name}_cut")
 
 

@@ -66,11 +66,9 @@ def face_subset(pos: np.ndarray, face: np.ndarray, keep: np.ndarray):
     """``(pos, face, kept)``: the mesh of the faces where ``keep [F]`` holds, without
     the vertices then in no face; ``kept [N']`` are the original indices of the
     vertices left."""
-    face = face[keep]
-    kept = np.unique(face)
-    new_index = np.full(len(pos), -1, dtype=np.int64)
-    new_index[kept] = np.arange(len(kept))
-    return pos[kept], new_index[face], kept
+    from torch_acs.geometry.mesh import without_unused_vertices
+
+    return without_unused_vertices(pos, face[keep])
 
 
 def visible_faces(pos: np.ndarray, face: np.ndarray, direction, cell: float = 0.0025,

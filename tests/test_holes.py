@@ -80,6 +80,7 @@ def test_long_loops_stay_open(ring):
     out = fill_holes(pos, holed, max_length=0.5 * (lengths[0] + lengths[1]))
     assert len(out.loops) == 1 and out.skipped == 1
     assert np.isclose(loop_length(pos, out.loops[0]), lengths[0])
+    assert np.isclose(loop_length(pos, out.left_open[0]), lengths[1])
     assert len(boundary_loops(out.face, len(out.pos))) == 1
 
 

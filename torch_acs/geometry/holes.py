@@ -23,8 +23,13 @@ class FilledMesh(NamedTuple):
 
     pos: np.ndarray      # [N + H, 3]: the input's vertices, then the centres of the fans
     face: np.ndarray     # [F + caps, 3]: the input's faces first (a fan: L faces, ears: L - 2)
-    loops: List[np.ndarray]  # the boundary loops that were filled (vertex indices, in order)
-    skipped: int         # loops of boundary_loops left open (longer than max_length)
+    loops: List[np.ndarray]      # the boundary loops that were filled (vertex indices, in order)
+    left_open: List[np.ndarray]  # the loops of boundary_loops left open (longer than max_length)
+
+    @property
+    def skipped(self) -> int:
+        """How many loops were left open."""
+        return len(self.left_open)
 
 
 def boundary_loops(face: np.ndarray, num_nodes: int) -> List[np.ndarray]:
@@ -62,9 +67,14 @@ def boundary_loops(face: np.ndarray, num_nodes: int) -> List[np.ndarray]:
     return loops
 
 
+def _half_edges(face: np.ndarray) -> np.ndarray:
+    """``[3F, 2]``: every face's half-edges ``a -> b``, in winding order."""
+    return np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+
+
 def _boundary_half_edges(face: np.ndarray, num_nodes: int) -> np.ndarray:
     """``[B, 2]``: the half-edges ``a -> b`` of ``face`` whose reverse is in no face."""
-    half = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+    half = _half_edges(face)
     n = np.int64(num_nodes)
     return half[~np.isin(half[:, 1] * n + half[:, 0], half[:, 0] * n + half[:, 1])]
 
@@ -160,16 +170,17 @@ def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float,
     pos = np.asarray(pos, dtype=np.float64)
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
     loops = boundary_loops(face, len(pos))
-    filled, centres, caps = [], [], []
+    filled, left_open, centres, caps = [], [], [], []
     normals = edges = None
     if method == "ears" and loops:
         normals = vertex_normals(pos, face)
-        edges = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
+        edges = _half_edges(face)
         on_any = np.zeros(len(pos), dtype=bool)
         on_any[np.concatenate(loops)] = True
         edges = edges[on_any[edges].all(axis=1)]  # only these can clash with a new edge
     for loop in loops:
         if len(loop) < 3 or loop_length(pos, loop) > max_length:
+            left_open.append(loop)
             continue
         ears = None
         if method == "ears":
@@ -187,10 +198,10 @@ def fill_holes(pos: np.ndarray, face: np.ndarray, max_length: float,
             caps.append(np.stack([np.roll(loop, -1), loop, np.full(len(loop), centre)], axis=1))
         filled.append(loop)
     if not filled:
-        return FilledMesh(pos, face, [], len(loops))
+        return FilledMesh(pos, face, [], left_open)
     if centres:
         pos = np.concatenate([pos, np.asarray(centres)])
-    return FilledMesh(pos, np.concatenate([face] + caps), filled, len(loops) - len(filled))
+    return FilledMesh(pos, np.concatenate([face] + caps), filled, left_open)
 
 
 #: Corners :func:`ear_triangulation` tests for emptiness per step, at most.
@@ -270,5 +281,5 @@ def _empty(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, i: i
     beta = np.cross(q, v) @ n / nn
     gamma = np.cross(u, q) @ n / nn
     inside = (beta >= 0) & (gamma >= 0) & (beta + gamma <= 1)
-    reach = max(float(norm3(u[None])[0]), float(norm3(v[None])[0]), float(norm3((b - c)[None])[0]))
+    reach = np.sqrt(max(u @ u, v @ v, (b - c) @ (b - c)))
     return not (inside & (height <= reach)).any()

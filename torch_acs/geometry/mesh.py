@@ -82,6 +82,15 @@ def vertex_masses(pos: np.ndarray, face: np.ndarray, num_nodes: int | None = Non
     return np.bincount(face.ravel(), weights=np.repeat(area / 3.0, 3), minlength=num_nodes)
 
 
+def without_unused_vertices(pos: np.ndarray, face: np.ndarray):
+    """``(pos [N', ...], face [F, 3], kept [N'])``: the mesh without the vertices in
+    no face, renumbered in their order; ``kept`` are their original indices."""
+    kept = np.unique(face)
+    new_index = np.full(len(pos), -1, dtype=np.int64)
+    new_index[kept] = np.arange(len(kept))
+    return pos[kept], new_index[face], kept
+
+
 def mesh_edges(face: np.ndarray, num_nodes: int | None = None):
     """Undirected edges and their face adjacency.
 

@@ -269,10 +269,10 @@ class CorrespondenceModel(torch.nn.Module):
         root_area = float(np.sqrt(face_areas(pos, face).sum()))
         limit = (float("inf") if self.max_hole_perimeter == float("inf")
                  else self.max_hole_perimeter * root_area)
-        rims = [loop_length(pos, loop) for loop in boundary_loops(face, len(pos))]
         out = fill_holes(pos, face, limit, method=self.hole_filling)
         if out.loops or out.skipped:
             lengths = sorted((loop_length(pos, loop) for loop in out.loops), reverse=True)
+            rims = lengths + [loop_length(pos, loop) for loop in out.left_open]
             sizes = ", ".join(f"{length:.3g}" for length in lengths[:8])
             more = f" and {len(lengths) - 8} more" if len(lengths) > 8 else ""
             up_to = f"up to {limit:.3g} long " if np.isfinite(limit) else ""

@@ -10,6 +10,7 @@ import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
+from ..geometry.mesh import without_unused_vertices
 from ..geometry.validation import MeshWarning
 from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, isotropic_remesh,
                                resolution_edge_length)
@@ -145,10 +146,8 @@ class RemeshTransform(BaseTransform):
             warnings.warn(f"{error}; on_failure='keep': this mesh is used as it is",
                           MeshWarning, stacklevel=2)
             # as a remesh would, leave out the vertices in no face (mapped by closest point)
-            used = np.unique(face) if len(face) else np.arange(len(pos))
-            renumber = np.full(len(pos), -1, dtype=np.int64)
-            renumber[used] = np.arange(len(used))
-            new_pos, new_face = pos[used], renumber[face]
+            new_pos, new_face = (without_unused_vertices(pos, face)[:2] if len(face)
+                                 else (pos, face))
 
         y = getattr(data, "y", None)
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
