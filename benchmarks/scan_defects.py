@@ -1,10 +1,11 @@
-"""The shipped FAUST model on scan defects: holes, debris and partial scans.
+"""The shipped FAUST model (or ``--weights``) on scan defects: holes, debris and partial scans.
 
     python -m benchmarks scan-defects --out results/remesh/scan_defects.json
 
 Every FAUST test registration of ``--shapes`` is remeshed to about
 ``--vertices`` vertices (another triangulation than training's, as in
-``benchmarks resolution``) and mapped by the shipped model:
+``benchmarks resolution``) and mapped by the shipped model (or that of
+``--weights``, e.g. one trained with ``--scan-views``):
 
 - ``closed``: as it is;
 - ``holes r=R``: ``--holes`` holes cut at vertices at least ``--hole-spacing``
@@ -18,7 +19,8 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
   sphere is a piece of the input with its own spectrum);
 - ``partial V views``: what ``V`` orthographic views spaced evenly about the
   vertical axis (the first at a seeded random turn) record together, the faces
-  each view sees front-on and unoccluded (:func:`visible_faces`); a single view
+  each view sees front-on and unoccluded
+  (:func:`torch_acs.geometry.scans.scanned_faces`); a single view
   leaves one long rim, more views leave slits at grazing angles and small holes
   where the body hides itself.  Mapped with the model's default (every hole
   closed) and with ``max_hole_perimeter=--partial-limit`` (longer rims open).
@@ -71,43 +73,6 @@ def face_subset(pos: np.ndarray, face: np.ndarray, keep: np.ndarray):
     return without_unused_vertices(pos, face[keep])
 
 
-def visible_faces(pos: np.ndarray, face: np.ndarray, direction, cell: float = 0.0025,
-                  tolerance: float = 0.015) -> np.ndarray:
-    """``[F]`` bool: the faces a single-view scanner looking along ``-direction``
-    (orthographic; ``direction`` points from the body to the camera) records:
-    front-facing, with all three vertices unoccluded.
-
-    Occlusion by a depth buffer of ``cell``-sized pixels over points sampled
-    on every face at about half a pixel apart: a vertex is seen if no sampled
-    point of the pixel it falls in lies more than ``tolerance`` closer to the
-    camera."""
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    u = np.cross(d, [0.0, 1.0, 0.0] if abs(d[1]) < 0.9 else [1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    frame = np.stack([u, np.cross(d, u), d], axis=1)          # [3, 3]: image x, y, depth
-    local = pos @ frame
-    tri = local[face]                                         # [F, 3, 3]
-    edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max()
-    n = max(1, int(np.ceil(edge / (cell / 2))))
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    inside = i + j <= n
-    bary = np.stack([i[inside], j[inside], n - i[inside] - j[inside]], axis=1) / n
-    points = np.einsum("sc,fcd->fsd", bary, tri).reshape(-1, 3)
-    lo = local[:, :2].min(axis=0)
-    shape = np.ceil((local[:, :2].max(axis=0) - lo) / cell).astype(np.int64) + 1
-
-    def pixel(xy):
-        ij = np.clip(((xy - lo) / cell).astype(np.int64), 0, shape - 1)
-        return ij[:, 0] * shape[1] + ij[:, 1]
-
-    nearest = np.full(int(shape.prod()), -np.inf)
-    np.maximum.at(nearest, pixel(points[:, :2]), points[:, 2])
-    seen = local[:, 2] >= nearest[pixel(local[:, :2])] - tolerance
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return (normal[:, 2] > 0) & seen[face].all(axis=1)
-
-
 def with_debris(pos: np.ndarray, face: np.ndarray, radius: float, seed: int):
     """``(pos, face)`` with an icosphere of ``radius`` placed 30-50 cm beyond the
     body along a seeded random horizontal direction (+y is up); the body's
@@ -141,6 +106,10 @@ def main(argv=None):
                    default=["holes", "debris", "partial"])
     p.add_argument("--hole-filling", choices=["fan", "ears"], default=None,
                    help="the model's hole_filling (default: the model's own)")
+    p.add_argument("--max-hole-perimeter", type=float, default=None,
+                   help="the model's default max_hole_perimeter (default: the model's own)")
+    p.add_argument("--weights", default=None,
+                   help="weights file of another model (default: the shipped one)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None, help="JSON report")
@@ -150,12 +119,15 @@ def main(argv=None):
     from torch_acs.datasets.faust import load_faust_mesh
     from torch_acs.geometry import face_areas
     from torch_acs.geometry.holes import boundary_loops, loop_length, unpinched
+    from torch_acs.geometry.scans import scanned_faces, view_directions
     from torch_acs.metrics import GeodesicDistances, princeton_scores
-    from torch_acs.pretrained import faust_correspondence
+    from torch_acs.pretrained import faust_correspondence, load_weights
 
-    model = faust_correspondence()
+    model = faust_correspondence() if args.weights is None else load_weights(args.weights)
     if args.hole_filling:
         model.hole_filling = args.hole_filling
+    if args.max_hole_perimeter is not None:
+        model.max_hole_perimeter = args.max_hole_perimeter
     defaults = model.max_hole_perimeter, model.min_piece_area
     _, template = model._reference(None)
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
@@ -200,9 +172,7 @@ def main(argv=None):
                                              fill=fill)
         yaw = np.random.default_rng(args.seed + index).uniform(0, 2 * np.pi)
         for views in args.views if "partial" in args.defects else ():
-            seen = np.zeros(len(face), dtype=bool)
-            for turn in yaw + 2 * np.pi * np.arange(views) / views:
-                seen |= visible_faces(pos, face, [np.sin(turn), 0.0, np.cos(turn)])
+            seen = scanned_faces(pos, face, view_directions(views, yaw))
             part_pos, part_face, kept = face_subset(pos, face, seen)
             loops = boundary_loops(part_face[unpinched(part_pos, part_face)], len(part_pos))
             row["partial"][f"{views} views"] = {
@@ -232,7 +202,7 @@ def main(argv=None):
               "vertices": args.vertices, "holes": args.holes, "hole_radius": args.hole_radius,
               "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
               "views": args.views, "partial_limit": args.partial_limit,
-              "defects": args.defects,
+              "defects": args.defects, "weights": args.weights,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,
               "per_shape": per_shape}

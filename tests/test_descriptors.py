@@ -193,3 +193,16 @@ def test_vertices_in_no_face_are_refused():
     pos = np.concatenate([tpos, [[5.0, 5.0, 5.0]]])
     with pytest.raises(ValueError, match="1 of the 201 vertices are in no face"):
         SpectralFeatures(("hks", "xyz")).compute(pos, tface)
+
+
+def test_vertices_only_in_zero_area_faces_are_named():
+    """A sliver component of zero area has no mass: a clear error, not a LinAlgError."""
+    from torch_acs.geometry import primitives
+    from torch_acs.geometry.descriptors import component_eigenpairs
+
+    pos, face = primitives.icosphere(2)
+    n = len(pos)
+    pos = np.concatenate([pos, [[3.0, 0, 0], [3.0, 0, 0], [3.0, 0, 0]]])
+    face = np.concatenate([face, [[n, n + 1, n + 2]]])
+    with pytest.raises(ValueError, match="only in faces of zero area"):
+        list(component_eigenpairs(pos, face, 8))

@@ -257,15 +257,14 @@ def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
     default they are unpinched and zipped shut (ear clipping) and the map is
     about the closed shape's; fans from each slit's centre span the slits'
     length and cost several times more."""
-    from benchmarks.scan_defects import face_subset, visible_faces
+    from benchmarks.scan_defects import face_subset
     from torch_acs.geometry.holes import boundary_loops, unpinched
+    from torch_acs.geometry.scans import scanned_faces, view_directions
 
     mesh, truth = unseen
     pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
-    seen = np.zeros(len(face), dtype=bool)
-    for turn in np.radians([20, 110, 200, 290]):
-        seen |= visible_faces(pos, face, [np.sin(turn), 0, np.cos(turn)],
-                              cell=0.0025 * 1.3, tolerance=0.015 * 1.3)
+    seen = scanned_faces(pos, face, view_directions(4, np.radians(20)),
+                         cell=0.0025 * 1.3, tolerance=0.015 * 1.3)
     part_pos, part_face, kept = face_subset(pos, face, seen)
     # the test's premise: several holes, some touching at a vertex
     assert len(boundary_loops(part_face[unpinched(part_pos, part_face)], len(part_pos))) > \
@@ -289,8 +288,9 @@ def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):
     """One view of the unseen shape leaves one rim of about 7 sqrt(area): it is
     closed like any hole (the default) and the warning says the scan is partial;
     with a finite max_hole_perimeter below it, it stays open, named as well."""
-    from benchmarks.scan_defects import face_subset, visible_faces
+    from benchmarks.scan_defects import face_subset
     from torch_acs.geometry.holes import boundary_loops
+    from torch_acs.geometry.scans import visible_faces
     from torch_acs.pretrained.model import PARTIAL_SCAN_RIM
 
     mesh, _ = unseen

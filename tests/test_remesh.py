@@ -307,3 +307,42 @@ def test_scape_mesh016_is_remeshed(monkeypatch):
     assert np.abs(on_surface - new_pos).max() < 1e-9
     lengths = rm.edge_lengths(new_pos, new_face)
     assert lengths.std() / lengths.mean() < 0.2
+
+
+def test_closest_points_exact_beside_a_few_large_faces():
+    """A fine torus plus a few triangles a hundred times larger (as the caps of
+    closed holes are): the faces are searched in groups by size, and the answer
+    is still the exact closest point (against projecting onto every face)."""
+    rng = np.random.default_rng(3)
+    pos, face = primitives.torus(60, 30, 1.0, 0.3)
+    big = np.array([[-3.0, -3.0, 0.5], [3.0, -3.0, 0.5], [0.0, 3.0, 0.5],
+                    [-3.0, 3.0, -0.6], [3.0, 3.0, -0.6], [0.0, -3.0, -0.6]])
+    pos = np.concatenate([pos, big])
+    n = len(pos) - 6
+    face = np.concatenate([face, [[n, n + 1, n + 2], [n + 3, n + 4, n + 5]]])
+    q = rng.uniform(-2.0, 2.0, size=(300, 3)) * [1, 1, 0.5]
+    pts, fi, bary = closest_points(pos, face, q)
+    tri = pos[face]
+    p = np.repeat(q, len(face), axis=0)
+    w = point_triangle_barycentric(p, np.tile(tri[:, 0], (len(q), 1)),
+                                   np.tile(tri[:, 1], (len(q), 1)), np.tile(tri[:, 2], (len(q), 1)))
+    every = np.linalg.norm(np.einsum("mc,mcd->md", w, np.tile(tri, (len(q), 1, 1))) - p,
+                           axis=1).reshape(len(q), len(face))
+    np.testing.assert_allclose(np.linalg.norm(pts - q, axis=1), every.min(axis=1), atol=1e-12)
+    assert (fi >= len(face) - 2).any() and (fi < len(face) - 2).any()  # both kinds win somewhere
+
+
+def test_degenerate_faces_of_a_remesh_are_dropped():
+    """What the remesher's fallback can leave (a zero-area face, a repeated face, and
+    vertices then in no face) is removed; a clean mesh passes unchanged."""
+    from torch_acs.geometry.remesh import _without_degenerate_faces
+
+    pos, face = primitives.icosphere(1)
+    assert _without_degenerate_faces(pos, face)[1] is face
+    n = len(pos)
+    extra = np.array([[0.0, 0.0, 0.0], [1e-9, 0.0, 0.0], [2e-9, 0.0, 0.0]])
+    bad_pos = np.concatenate([pos, extra])
+    bad_face = np.concatenate([face, face[:1], [[n, n + 1, n + 2]]])
+    new_pos, new_face = _without_degenerate_faces(bad_pos, bad_face)
+    np.testing.assert_array_equal(new_pos, pos)
+    np.testing.assert_array_equal(new_face, face)

@@ -96,6 +96,15 @@ class RunConfig:
                                  "the first is the deterministic one)")
     remesh_jitter: float = _f(0.15, "relative jitter of the target edge length of the extra "
                                     "remesh variants")
+    scan_views: str = _f("", "partial-scan augmentation: comma-separated view counts (e.g. "
+                             "'1,2'); each adds one variant of every training shape, the part "
+                             "that many views about the vertical axis record, holes closed as "
+                             "the shipped model closes them, then remeshed if --remesh "
+                             "(torch_acs.transforms.SimulatedScan)")
+    scan_hole_limit: float = _f(float("inf"), "partial-scan augmentation: holes whose rim is "
+                                              "at most this many sqrt(area) long are closed, "
+                                              "longer ones stay open (a model exported from "
+                                              "the run uses it as its max_hole_perimeter)")
     train_limit: Optional[int] = _f(None, "use only the first N train shapes")
     test_limit: Optional[int] = _f(None, "use only the first N test shapes")
     synthetic_train: int = _f(40, "synthetic: train shapes")
@@ -155,6 +164,7 @@ class RunConfig:
         if self.remesh < 0 or self.remesh_variants < 1:
             raise ValueError(f"remesh must be >= 0 and remesh_variants >= 1 (got "
                              f"{self.remesh}, {self.remesh_variants})")
+        self.scan_view_counts()
         cfg = dataclasses.replace(self)
         if cfg.lr is None:
             cfg.lr = spec.lr
@@ -167,6 +177,20 @@ class RunConfig:
         if cfg.threads is None:
             cfg.threads = available_cores()
         return cfg
+
+    def scan_view_counts(self) -> tuple:
+        """The view counts of ``scan_views`` (``()`` if empty)."""
+        parts = [p.strip() for p in self.scan_views.split(",") if p.strip()]
+        try:
+            counts = tuple(int(p) for p in parts)
+        except ValueError:
+            counts = ()
+        if not self.scan_hole_limit > 0:
+            raise ValueError(f"scan_hole_limit must be > 0 (got {self.scan_hole_limit!r})")
+        if len(counts) != len(parts) or any(c < 1 for c in counts):
+            raise ValueError(f"scan_views must be comma-separated positive integers, e.g. "
+                             f"'1,2' (got {self.scan_views!r})")
+        return counts
 
     def model_options(self) -> Dict[str, Any]:
         """Keyword arguments of :func:`torch_acs.models.build_model` for this run."""

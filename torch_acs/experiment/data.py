@@ -12,7 +12,8 @@ the classes).  A new dataset plugs in with one :func:`register_dataset` call::
 
 Each shape is a :class:`~torch_geometric.data.Data` with ``y`` (the reference
 vertex of every vertex, ``-1`` where unknown) and what the run's
-pre-transform adds (:func:`pre_transforms`): optionally an isotropic remesh
+pre-transform adds (:func:`pre_transform_for`): for the extra training
+variants of ``cfg.scan_views``, a simulated partial scan; optionally an isotropic remesh
 (``cfg.remesh``; the original labels kept in ``orig_y`` and the map back in
 ``orig_index`` / ``orig_bary``), then
 :func:`torch_acs.transforms.shared_pre_transform`, then the spectral input
@@ -96,14 +97,22 @@ class KeepOriginalLabels(BaseTransform):
         return data
 
 
-def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0) -> Callable:
-    """The run's pre-transform of one split: ``[remesh] -> shared_pre_transform ->
-    [spectral features]``.  Training variant ``v >= 1`` remeshes with a jittered
-    target edge length (seeded by ``(cfg.seed, v)``); variant 0 and the test
-    split use the deterministic remesh."""
+def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0,
+                      scan_views: int = 0) -> Callable:
+    """The run's pre-transform of one split: ``[scan] -> [remesh] ->
+    shared_pre_transform -> [spectral features]``.  Training variant ``v >= 1``
+    remeshes with a jittered target edge length (seeded by ``(cfg.seed, v)``);
+    variant 0 and the test split use the deterministic remesh.  ``scan_views >
+    0`` first replaces each shape by a simulated partial scan from that many
+    views (:class:`~torch_acs.transforms.scan.SimulatedScan`, seeded likewise)."""
     from torch_acs.transforms import shared_pre_transform
 
     steps: List[Callable] = []
+    if scan_views:
+        from torch_acs.transforms.scan import SimulatedScan
+
+        steps.append(SimulatedScan(scan_views, max_hole_perimeter=cfg.scan_hole_limit,
+                                   seed=1000 * cfg.seed + variant))
     if cfg.remesh:
         from torch_acs.transforms.remesh import RemeshTransform
 
@@ -193,10 +202,11 @@ def load_data(cfg: RunConfig) -> ExperimentData:
     train_spec = get_dataset(cfg.dataset)
     test_spec = get_dataset(cfg.test_dataset or cfg.dataset)
     train: List[Data] = []
-    for variant in range(cfg.remesh_variants if cfg.remesh else 1):
-        shapes, reference, info = train_spec.loader(cfg, "train",
-                                                    pre_transform_for(cfg, "train", variant),
-                                                    cfg.root)
+    variants = [(v, 0) for v in range(cfg.remesh_variants if cfg.remesh else 1)]
+    variants += [(len(variants) + i, views) for i, views in enumerate(cfg.scan_view_counts())]
+    for variant, views in variants:
+        shapes, reference, info = train_spec.loader(
+            cfg, "train", pre_transform_for(cfg, "train", variant, views), cfg.root)
         train += shapes[:cfg.train_limit] if cfg.train_limit else shapes
     test_root = cfg.test_root if cfg.test_dataset else (cfg.test_root or cfg.root)
     test, test_reference, test_info = test_spec.loader(cfg, "test", pre_transform_for(cfg),

@@ -1,7 +1,9 @@
 """Mesh geometry in plain numpy/scipy: curvature, FEM operators, the ALBO."""
 from .albo import ALBO, albo_operators, angles
 from .curvature import PrincipalDirections, curvature_tensors, principal_directions
-from .holes import FilledMesh, boundary_loops, fill_holes, unpinched
+from .holes import (FilledMesh, RepairedSurface, boundary_loops, fill_holes, repaired_surface,
+                    unpinched)
+from .scans import scanned_faces, view_directions, visible_faces
 from .validation import MeshWarning, check_mesh, clean_mesh
 from .mesh import (face_areas, face_normals, mesh_edges, signed_dihedral_angles,
                    vertex_masses, vertex_normals)
@@ -10,7 +12,8 @@ __all__ = [
     "MeshWarning", "check_mesh", "clean_mesh",
     "ALBO", "albo_operators", "angles",
     "PrincipalDirections", "curvature_tensors", "principal_directions",
-    "FilledMesh", "boundary_loops", "fill_holes", "unpinched",
+    "FilledMesh", "RepairedSurface", "boundary_loops", "fill_holes", "repaired_surface",
+    "unpinched", "scanned_faces", "view_directions", "visible_faces",
     "face_areas", "face_normals", "mesh_edges", "signed_dihedral_angles",
     "vertex_masses", "vertex_normals",
 ]

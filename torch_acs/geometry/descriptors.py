@@ -125,6 +125,11 @@ def vertex_components(face: np.ndarray, num_nodes: int) -> Tuple[int, np.ndarray
     return connected_components(graph, directed=False)
 
 
+#: A vertex whose lumped mass is at most this fraction of the mean is massless
+#: (in faces of zero area only) for :func:`component_eigenpairs`.
+MASSLESS = 1e-12
+
+
 def component_eigenpairs(pos: np.ndarray, face: np.ndarray, k: int = 64):
     """Per connected component (:func:`vertex_components`), its own ``k``
     smallest eigenpairs of ``S phi = lambda M phi`` (all of them for a component
@@ -151,6 +156,15 @@ def component_eigenpairs(pos: np.ndarray, face: np.ndarray, k: int = 64):
         raise ValueError(f"{len(missing)} of the {n} vertices are in no face (e.g. vertex "
                          f"{int(missing[0])}): the Laplacian has no mass there and spectral "
                          f"descriptors are undefined; remove such vertices first")
+    mass = vertex_masses(pos, face, n)
+    massless = mass <= MASSLESS * mass.mean()
+    if massless.any():
+        missing = np.flatnonzero(massless)
+        raise ValueError(f"{len(missing)} of the {n} vertices are only in faces of zero area "
+                         f"(e.g. vertex {int(missing[0])}): the Laplacian has no mass there "
+                         f"and spectral descriptors are undefined; drop degenerate faces and "
+                         f"the vertices they leave in no face first "
+                         f"(torch_acs.geometry.clean_mesh)")
     pos = pos / np.sqrt(surface_area(pos, face))
     count, label = vertex_components(face, n)
     by_label = np.argsort(label, kind="stable")

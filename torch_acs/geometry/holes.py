@@ -283,3 +283,58 @@ def _empty(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, i: i
     inside = (beta >= 0) & (gamma >= 0) & (beta + gamma <= 1)
     reach = np.sqrt(max(u @ u, v @ v, (b - c) @ (b - c)))
     return not (inside & (height <= reach)).any()
+
+
+class RepairedSurface(NamedTuple):
+    """What :func:`repaired_surface` returns."""
+
+    pos: np.ndarray        # [N + H, 3]: the input's vertices, then any fan centres
+    face: np.ndarray       # [F' + caps, 3]: the faces kept, then the caps
+    capped: np.ndarray     # [F' + caps] bool: the faces added to close holes
+    pieces: int            # connected pieces of the input
+    small_pieces: int      # pieces left out (area under min_piece_area of the largest)
+    left_out_vertices: int  # the vertices of those pieces (kept in pos, in no face)
+    unpinched_faces: int   # faces dropped where holes touched at a vertex
+    filled: Optional[FilledMesh]  # None: holes not closed (max_hole_perimeter None)
+    root_area: float       # sqrt of the area of the faces kept before capping
+    limit: float           # the longest rim that was closed, in the mesh's units
+
+
+def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional[float] = 0.1,
+                     max_hole_perimeter: Optional[float] = float("inf"),
+                     method: str = "ears") -> RepairedSurface:
+    """A scanned surface made ready for spectral features: the faces of the
+    connected pieces whose area is under ``min_piece_area`` times the largest
+    one's left out (``None``: all kept), the holes that touch at vertices
+    joined (:func:`unpinched`), and every hole whose rim is at most
+    ``max_hole_perimeter * sqrt(area)`` long closed (:func:`fill_holes` with
+    ``method``; ``None``: none closed, and no unpinching)."""
+    from .canonical import face_components
+    from .mesh import face_areas
+
+    pos = np.asarray(pos, dtype=np.float64)
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    pieces = small = left_out = unpinched_faces = 0
+    if min_piece_area is not None and len(face):
+        piece = face_components(face, len(pos))
+        area = np.bincount(piece, weights=face_areas(pos, face))
+        pieces = len(area)
+        drop = area < min_piece_area * area.max()
+        small = int(drop.sum())
+        if small:
+            left_out = len(np.unique(face[drop[piece]]))
+            face = face[~drop[piece]]
+    root_area = float(np.sqrt(face_areas(pos, face).sum()))
+    if max_hole_perimeter is None:
+        return RepairedSurface(pos, face, np.zeros(len(face), dtype=bool), pieces, small,
+                               left_out, 0, None, root_area, 0.0)
+    keep = unpinched(pos, face)
+    unpinched_faces = int((~keep).sum())
+    face = face[keep]
+    root_area = float(np.sqrt(face_areas(pos, face).sum()))
+    limit = (float("inf") if max_hole_perimeter == float("inf")
+             else max_hole_perimeter * root_area)
+    filled = fill_holes(pos, face, limit, method=method)
+    capped = np.arange(len(filled.face)) >= len(face)
+    return RepairedSurface(filled.pos, filled.face, capped, pieces, small, left_out,
+                           unpinched_faces, filled, root_area, limit)

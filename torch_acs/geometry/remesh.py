@@ -131,7 +131,9 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
     :class:`~torch_acs.geometry.validation.MeshWarning` says so. On
     ``mesh016`` this gives 4038 vertices for a target of 4000 with edge length
     std/mean 0.12, as on meshes that need no fallback. If the first single
-    iteration fails too, the :class:`RemeshError` is raised.
+    iteration fails too, the :class:`RemeshError` is raised. Zero-area and
+    repeated faces of the result (the fallback can leave a few) are dropped,
+    with the vertices they leave in no face.
 
     Returns ``(pos' [N', 3] float64, face' [F', 3] int64)``.
     """
@@ -148,11 +150,26 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
             raise
         new_pos, new_face = _stepwise_botsch(pos, face, float(target_edge), int(iterations),
                                              error)
+    new_pos, new_face = _without_degenerate_faces(new_pos, new_face)
     if jitter > 0:
         rng = np.random.default_rng(seed)
         moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
         new_pos, _, _ = closest_points(pos, face, moved)
     return new_pos, new_face
+
+
+def _without_degenerate_faces(pos: np.ndarray, face: np.ndarray):
+    """The remesher's output less its zero-area and repeated faces (its fallback
+    can leave some) and the vertices they leave in no face; unchanged if it has none."""
+    from .mesh import without_unused_vertices
+    from .validation import clean_mesh
+
+    if len(face) == 0:
+        return pos, face
+    cleaned = clean_mesh(pos, face, reorient=False, warn=False)
+    if len(cleaned.kept) == len(face) and cleaned.active.all():
+        return pos, face
+    return without_unused_vertices(pos, cleaned.face)[:2]
 
 
 class RemeshError(RuntimeError):
@@ -332,9 +349,13 @@ def closest_points(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.n
     ``cKDTree``); each is projected exactly
     (:func:`point_triangle_barycentric`). A face outside the candidates can only
     be closer if its centroid lies within ``best + R`` of the query (``R`` the
-    largest centroid-to-corner distance of the mesh), so queries for which the
-    ``k``-th candidate centroid is nearer than that are redone with twice as
-    many candidates until the bound holds: the answer is exact, not heuristic.
+    largest centroid-to-corner distance of the faces searched), so queries for
+    which the ``k``-th candidate centroid is nearer than that are redone with
+    twice as many candidates until the bound holds: the answer is exact, not
+    heuristic. So that a few large faces (the caps of closed holes, say) do not
+    make ``R`` large for all, the faces are searched in groups by size: those
+    up to :data:`LARGE_FACE_FACTOR` times the median radius of the faces not
+    yet searched, then the rest the same way, keeping the nearest point.
 
     Returns ``(points [Q, 3], face_index [Q] int64, barycentric [Q, 3])``.
     """
@@ -346,10 +367,36 @@ def closest_points(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.n
         raise ValueError("the source mesh has no faces")
     tri = src_pos[src_face]  # [F, 3, 3]
     centroid = tri.mean(axis=1)
-    radius = float(np.linalg.norm(tri - centroid[:, None], axis=2).max())
+    face_radius = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
+    best = np.full(len(query), np.inf)
+    face_index = np.zeros(len(query), dtype=np.int64)
+    bary = np.zeros((len(query), 3))
+    remaining = np.arange(len(src_face))
+    while len(remaining):
+        small = face_radius[remaining] <= LARGE_FACE_FACTOR * np.median(face_radius[remaining])
+        group, remaining = remaining[small], remaining[~small]
+        d, fi, w = _closest_in(query, tri[group], centroid[group],
+                               float(face_radius[group].max()), k)
+        closer = d < best
+        best[closer], face_index[closer], bary[closer] = d[closer], group[fi[closer]], w[closer]
+    points = np.einsum("qc,qcd->qd", bary, tri[face_index])
+    return points, face_index, bary
+
+
+#: :func:`closest_points` searches the faces larger than this many times the
+#: median centroid-to-corner radius apart (on a uniform mesh: none).
+LARGE_FACE_FACTOR = 4.0
+
+
+def _closest_in(query: np.ndarray, tri: np.ndarray, centroid: np.ndarray, radius: float,
+                k: int):
+    """``(distance [Q], face [Q], barycentric [Q, 3])``: the closest point of the
+    triangles ``tri [F, 3, 3]`` (centroids ``[F, 3]``, none farther than
+    ``radius`` from its corners) to each query (see :func:`closest_points`)."""
     tree = cKDTree(centroid)
-    num_faces = len(src_face)
+    num_faces = len(tri)
     q_count = len(query)
+    distance = np.zeros(q_count)
     face_index = np.zeros(q_count, dtype=np.int64)
     bary = np.zeros((q_count, 3))
     todo = np.arange(q_count)
@@ -367,13 +414,13 @@ def closest_points(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.n
         rows = np.arange(len(todo))
         face_index[todo] = cand[rows, best]
         bary[todo] = w.reshape(len(todo), k, 3)[rows, best]
+        distance[todo] = d[rows, best]
         if k >= num_faces:
             break
         unsure = dist_c[:, -1] < d[rows, best] + radius
         todo = todo[unsure]
         k = min(2 * k, num_faces)
-    points = np.einsum("qc,qcd->qd", bary, tri[face_index])
-    return points, face_index, bary
+    return distance, face_index, bary
 
 
 def closest_point_map(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.ndarray):

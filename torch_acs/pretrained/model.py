@@ -134,12 +134,14 @@ class CorrespondenceModel(torch.nn.Module):
             (:func:`torch_acs.geometry.holes.fill_holes`); ``None`` leaves every
             hole open. The networks were trained on closed bodies and their
             spectral input features change over the whole surface when it has a
-            hole. (default: ``inf``, every hole: closing even the long rims
-            that two or four views around a body leave between them was
-            better than leaving them open on every scan measured, and made no
-            difference to single-view scans, which map at chance either way;
-            holes longer than 2 square roots of the area are named in the
-            warning as the sign of a partial scan)
+            hole. (default: ``inf``, every hole: for the shipped network,
+            trained on closed bodies, closing even the long rims that two or
+            four views around a body leave between them was better than
+            leaving them open on 5 of 20 such scans and worse on one; holes
+            longer than 2 square roots of the area are named in the warning
+            as the sign of a partial scan. :func:`load_weights` sets it to the
+            run's ``scan_hole_limit`` for a network trained on simulated
+            scans, whose holes were repaired that way)
         min_piece_area (float, optional): Connected pieces of the mesh with
             less than this fraction of the largest piece's area are left out of
             the network's input (scanned debris, props, floor fragments); their
@@ -233,56 +235,50 @@ class CorrespondenceModel(torch.nn.Module):
         vertices stay, in no face) and, if ``fill``, with the holes up to
         ``max_hole_perimeter`` closed (centres appended); ``notes``: what was
         done, for a warning."""
-        from torch_acs.geometry import face_areas
-        from torch_acs.geometry.canonical import face_components
-        from torch_acs.geometry.holes import boundary_loops, fill_holes, loop_length, unpinched
+        from torch_acs.geometry.holes import boundary_loops, loop_length, repaired_surface
 
-        notes = []
-        if self.min_piece_area is not None and len(face):
-            piece = face_components(face, len(pos))
-            area = np.bincount(piece, weights=face_areas(pos, face))
-            small = area < self.min_piece_area * area.max()
-            if small.any():
-                left_out = face[small[piece]]
-                face = face[~small[piece]]
-                notes.append(
-                    f"{int(small.sum())} of the mesh's {len(area)} connected pieces have less "
-                    f"than {self.min_piece_area:g} of the largest one's area and were left out "
-                    f"of the network's input (debris, props): their "
-                    f"{len(np.unique(left_out))} vertices get the map of the closest point of "
-                    f"the rest")
         if not fill:
-            return pos, face, notes
-        if self.max_hole_perimeter is None:
-            loops = boundary_loops(face, len(pos))
+            if self.min_piece_area is None:
+                return pos, face, []
+            out = repaired_surface(pos, face, self.min_piece_area, None)
+        else:
+            out = repaired_surface(pos, face, self.min_piece_area, self.max_hole_perimeter,
+                                   method=self.hole_filling)
+        notes = []
+        if out.small_pieces:
+            notes.append(
+                f"{out.small_pieces} of the mesh's {out.pieces} connected pieces have less "
+                f"than {self.min_piece_area:g} of the largest one's area and were left out "
+                f"of the network's input (debris, props): their "
+                f"{out.left_out_vertices} vertices get the map of the closest point of "
+                f"the rest")
+        if not fill:
+            return out.pos, out.face, notes
+        if out.filled is None:
+            loops = boundary_loops(out.face, len(out.pos))
             if loops:
                 notes.append(f"the mesh has {len(loops)} holes (boundary loops), left open "
                              f"(max_hole_perimeter=None): the spectral features change over "
                              f"the whole surface")
-            return pos, face, notes
-        keep = unpinched(pos, face)
-        if not keep.all():
-            notes.append(f"holes of the mesh touch at vertices: {int((~keep).sum())} faces there "
-                         f"(the smaller open fans of faces around each such vertex) were left "
-                         f"out so that the holes' rims can be followed")
-            face = face[keep]
-        root_area = float(np.sqrt(face_areas(pos, face).sum()))
-        limit = (float("inf") if self.max_hole_perimeter == float("inf")
-                 else self.max_hole_perimeter * root_area)
-        out = fill_holes(pos, face, limit, method=self.hole_filling)
-        if out.loops or out.skipped:
-            lengths = sorted((loop_length(pos, loop) for loop in out.loops), reverse=True)
-            rims = lengths + [loop_length(pos, loop) for loop in out.left_open]
+            return out.pos, out.face, notes
+        if out.unpinched_faces:
+            notes.append(f"holes of the mesh touch at vertices: {out.unpinched_faces} faces "
+                         f"there (the smaller open fans of faces around each such vertex) were "
+                         f"left out so that the holes' rims can be followed")
+        filled, limit = out.filled, out.limit
+        if filled.loops or filled.skipped:
+            lengths = sorted((loop_length(out.pos, loop) for loop in filled.loops), reverse=True)
+            rims = lengths + [loop_length(out.pos, loop) for loop in filled.left_open]
             sizes = ", ".join(f"{length:.3g}" for length in lengths[:8])
             more = f" and {len(lengths) - 8} more" if len(lengths) > 8 else ""
             up_to = f"up to {limit:.3g} long " if np.isfinite(limit) else ""
-            note = (f"the mesh has {len(out.loops) + out.skipped} holes (boundary loops): "
-                    f"{len(out.loops)} {up_to}were closed before computing the features"
-                    + (f" (perimeters {sizes}{more})" if out.loops else ""))
-            if out.skipped:
-                note += (f"; {out.skipped} longer stayed open: the map near them, and the "
+            note = (f"the mesh has {len(filled.loops) + filled.skipped} holes (boundary loops): "
+                    f"{len(filled.loops)} {up_to}were closed before computing the features"
+                    + (f" (perimeters {sizes}{more})" if filled.loops else ""))
+            if filled.skipped:
+                note += (f"; {filled.skipped} longer stayed open: the map near them, and the "
                          f"spectral features everywhere, are less reliable")
-            large = sum(length > PARTIAL_SCAN_RIM * root_area for length in rims)
+            large = sum(length > PARTIAL_SCAN_RIM * out.root_area for length in rims)
             if large:
                 note += (f"; {large} of the holes (closed or not) are longer than "
                          f"{PARTIAL_SCAN_RIM:g} sqrt(area): a large part of the surface is "
@@ -620,7 +616,9 @@ def load_weights(path: Union[str, os.PathLike], map_location: str = "cpu") -> Co
     num_classes = int(stored["info"]["num_classes"])
     net = build_run_model(cfg, num_classes)
     net.load_state_dict(stored["state_dict"])
-    return CorrespondenceModel(net, stored["config"], stored["info"])
+    # a network trained on simulated scans runs with the hole repair of its training
+    limit = cfg.scan_hole_limit if cfg.scan_view_counts() else float("inf")
+    return CorrespondenceModel(net, stored["config"], stored["info"], max_hole_perimeter=limit)
 
 
 def faust_correspondence(map_location: str = "cpu") -> CorrespondenceModel:

@@ -36,7 +36,10 @@ class RemeshTransform(BaseTransform):
     * :obj:`data.y` :math:`[N']` (only if the input had a per-vertex
       :obj:`y`): the label of each new vertex's closest point on the input
       surface, taken from the corner with the largest barycentric coordinate
-      (``-1``, unlabelled, is carried like any label);
+      (``-1``, unlabelled, is carried like any label), and ``-1`` where that
+      point lies on a face flagged in :obj:`data.face_unlabelled` (bool
+      :math:`[F]`, e.g. the caps of
+      :class:`~torch_acs.transforms.scan.SimulatedScan`);
     * :obj:`data.orig_index` :math:`[3, N]` (long) and :obj:`data.orig_bary`
       :math:`[N, 3]` (float32): for every ORIGINAL vertex, the three corners
       (indices into the new vertices) of the remeshed face that holds its
@@ -152,7 +155,11 @@ class RemeshTransform(BaseTransform):
         y = getattr(data, "y", None)
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
             fi, bary = closest_point_map(pos, face, new_pos)
-            data.y = torch.from_numpy(carry_labels(y.cpu().numpy(), face, fi, bary)).to(y.dtype)
+            labels = carry_labels(y.cpu().numpy(), face, fi, bary)
+            unlabelled = getattr(data, "face_unlabelled", None)
+            if isinstance(unlabelled, torch.Tensor) and unlabelled.numel() == len(face):
+                labels[unlabelled.cpu().numpy().astype(bool)[fi]] = -1
+            data.y = torch.from_numpy(labels).to(y.dtype)
         if self.keep_map:
             fi, bary = closest_point_map(new_pos, new_face, pos)
             data.orig_index = torch.from_numpy(np.ascontiguousarray(new_face[fi].T)).long()
@@ -160,8 +167,9 @@ class RemeshTransform(BaseTransform):
             data.orig_num_nodes = num_nodes
         data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
         data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_t.dtype)
-        for key in ("edge_index", "edge_attr", "x", "normal", "albo_index", "albo_weight"):
-            if key in data:  # stale: they described the old vertices
+        for key in ("edge_index", "edge_attr", "x", "normal", "albo_index", "albo_weight",
+                    "face_unlabelled"):
+            if key in data:  # stale: they described the old vertices and faces
                 del data[key]
         return data
 
