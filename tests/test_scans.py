@@ -46,7 +46,7 @@ def test_view_directions_are_horizontal_and_evenly_spaced():
 
 def test_views_from_all_sides_record_a_convex_surface_whole():
     pos, face = primitives.icosphere(3)
-    seen = scanned_faces(pos, face * 1, view_directions(8) * 1.0, cell=0.01, tolerance=0.02)
+    seen = scanned_faces(pos, face, view_directions(8), cell=0.01, tolerance=0.02)
     # only the faces near the poles face no horizontal view
     polar = np.abs(face_normals(pos, face)[:, 1]) > 0.95
     assert seen[~polar].all()
@@ -56,7 +56,7 @@ def test_views_from_all_sides_record_a_convex_surface_whole():
 def body():
     """An ellipsoid standing along +y, with per-vertex labels."""
     pos, face = primitives.ellipsoid((0.3, 0.9, 0.2), 40, 80)
-    pos = pos[:, [0, 2, 1]] * [1, 1, 1]
+    pos = pos[:, [0, 2, 1]]
     face = face[:, [0, 2, 1]]  # keep the outward winding after swapping two axes
     assert (np.einsum("fd,fd->f", face_normals(pos, face), pos[face].mean(axis=1)) > 0).all()
     return Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.from_numpy(face.T.copy()),
@@ -90,9 +90,16 @@ def test_a_simulated_scan_can_leave_its_rim_open(body):
     assert not out.face_unlabelled.any()
 
 
+def _distance_to(pos, face, points):
+    from torch_acs.geometry.remesh import closest_points
+
+    return np.linalg.norm(closest_points(pos, face, points)[0] - points, axis=1)
+
+
 def test_the_remesh_of_a_scan_leaves_its_caps_unlabelled(body):
+    """New vertices nearer a cap than the recorded surface are unlabelled; the others
+    carry the recorded surface's labels (checked against the distances to each)."""
     pytest.importorskip("gpytoolbox")
-    from torch_acs.geometry.remesh import closest_point_map
     from torch_acs.transforms import RemeshTransform
     from torch_acs.transforms.scan import SimulatedScan
 
@@ -101,9 +108,77 @@ def test_the_remesh_of_a_scan_leaves_its_caps_unlabelled(body):
     caps = scan.face_unlabelled.numpy()
     out = RemeshTransform(2000, keep_map=False)(scan.clone())
     assert "face_unlabelled" not in out
-    fi, _ = closest_point_map(pos, face, out.pos.double().numpy())
-    np.testing.assert_array_equal(out.y.numpy() < 0, caps[fi])
-    assert 0.05 < (out.y < 0).float().mean() < 0.6
+    new = out.pos.double().numpy()
+    to_caps, to_rest = _distance_to(pos, face[caps], new), _distance_to(pos, face[~caps], new)
+    unlabelled = out.y.numpy() < 0
+    clear = np.abs(to_caps - to_rest) > 1e-6
+    np.testing.assert_array_equal(unlabelled[clear], (to_caps < to_rest)[clear])
+    assert 0.05 < unlabelled.mean() < 0.6
+    # labelled vertices: the label of a recorded vertex within one edge of them
+    labelled = ~unlabelled
+    ref = body.pos.double().numpy()[out.y.numpy()[labelled]]
+    assert np.linalg.norm(ref - new[labelled], axis=1).max() < 0.1
+
+
+def test_a_scan_kept_as_it_is_keeps_its_rim_labels(body, monkeypatch):
+    """When the remesher fails (on_failure='keep') the scan's own vertices come
+    back: every one keeps its label, rims of caps included."""
+    pytest.importorskip("gpytoolbox")
+    import torch_acs.transforms.remesh as remesh_module
+    from torch_acs.geometry.remesh import RemeshError
+    from torch_acs.transforms import RemeshTransform
+    from torch_acs.transforms.scan import SimulatedScan
+
+    def failing(*args, **kwargs):
+        raise RemeshError("test: the remesher failed")
+
+    scan = SimulatedScan(4, seed=2)(body.clone())
+    assert scan.face_unlabelled.any()
+    monkeypatch.setattr(remesh_module, "isotropic_remesh", failing)
+    with pytest.warns(UserWarning, match="the remesher failed"):
+        out = RemeshTransform(2000, keep_map=False, on_failure="keep")(scan.clone())
+    assert torch.equal(out.y, scan.y)
+
+
+def test_holes_without_an_ear_triangulation_get_unlabelled_fan_centres(body, monkeypatch):
+    import torch_acs.geometry.holes as holes
+    from torch_acs.transforms.scan import SimulatedScan
+
+    monkeypatch.setattr(holes, "ear_triangulation", lambda *a, **k: None)
+    out = SimulatedScan(4, seed=2)(body.clone())
+    n0 = len(body.pos)
+    centres = out.y < 0
+    assert centres.any()
+    pos0 = body.pos.double().numpy()
+    np.testing.assert_array_equal(out.pos.double().numpy()[~centres.numpy()],
+                                  pos0[out.y[~centres].numpy()])
+    # the centres are in cap faces only
+    face = out.face.numpy().T
+    in_recorded = np.zeros(out.num_nodes, dtype=bool)
+    in_recorded[face[~out.face_unlabelled.numpy()].ravel()] = True
+    assert not in_recorded[centres.numpy()].any() and out.num_nodes < n0
+
+
+def test_repaired_surface_leaves_out_small_pieces_and_closes_holes():
+    from torch_acs.geometry.holes import repaired_surface
+
+    pos, face = primitives.torus(40, 20, 1.0, 0.4)
+    holed = face[~np.isin(face, [5, 300]).any(axis=1)]           # two holes
+    small_pos, small_face = primitives.icosphere(1)
+    pos2 = np.concatenate([pos, 0.05 * small_pos + [3.0, 0, 0]])
+    face2 = np.concatenate([holed, small_face + len(pos)])
+    out = repaired_surface(pos2, face2)
+    assert (out.pieces, out.small_pieces, out.left_out_vertices) == (2, 1, len(small_pos))
+    assert len(out.filled.loops) == 2 and out.filled.skipped == 0
+    assert out.capped.sum() == len(out.face) - len(holed) and not out.capped[:len(holed)].any()
+    assert boundary_loops(out.face, len(out.pos)) == []
+    assert np.isinf(out.limit)
+    np.testing.assert_allclose(out.root_area, np.sqrt(face_areas(pos, holed).sum()))
+    kept_open = repaired_surface(pos2, face2, max_hole_perimeter=None)
+    assert kept_open.filled is None and not kept_open.capped.any()
+    assert len(boundary_loops(kept_open.face, len(pos2))) == 2
+    every_piece = repaired_surface(pos2, face2, min_piece_area=None, max_hole_perimeter=1e-3)
+    assert every_piece.small_pieces == 0 and every_piece.filled.skipped == 2
 
 
 def test_simulated_scans_are_seeded_and_checked(body):
@@ -119,21 +194,67 @@ def test_simulated_scans_are_seeded_and_checked(body):
     with pytest.raises(ValueError, match="non-empty data.face"):
         SimulatedScan(1)(Data(pos=body.pos, face=torch.zeros(3, 0, dtype=torch.long)))
     inward = Data(pos=body.pos, face=body.face.flip(0))
-    with pytest.raises(ValueError, match="wound"):
+    with pytest.raises(ValueError, match="wound inward"):
         SimulatedScan(1)(inward)
 
 
 def test_scan_views_add_training_variants():
     from torch_acs.experiment import RunConfig
-    from torch_acs.experiment.data import pre_transform_for
+    from torch_acs.experiment.data import SCAN_SEED_OFFSET, pre_transform_for
+    from torch_acs.transforms import RemeshTransform
     from torch_acs.transforms.scan import SimulatedScan
 
     cfg = RunConfig(remesh=1000, scan_views="1, 2", scan_hole_limit=2.0)
     assert cfg.scan_view_counts() == (1, 2)
     steps = pre_transform_for(cfg, "train", 3, scan_views=2).transforms
-    assert isinstance(steps[0], SimulatedScan)
-    assert steps[0].num_views == 2 and steps[0].max_hole_perimeter == 2.0 and steps[0].seed == 3
+    assert isinstance(steps[0], SimulatedScan) and isinstance(steps[2], RemeshTransform)
+    assert steps[0].num_views == 2 and steps[0].max_hole_perimeter == 2.0
+    assert steps[0].seed == SCAN_SEED_OFFSET + 3 and steps[2].seed == 3
     assert not isinstance(pre_transform_for(cfg, "test").transforms[0], SimulatedScan)
+    assert RunConfig(scan_views="1").hole_limit() == float("inf")
     for bad in ("1,x", "0", "1,,-2"):
         with pytest.raises(ValueError, match="scan_views"):
             RunConfig(scan_views=bad).resolved()
+    with pytest.raises(ValueError, match="scan_hole_limit"):
+        RunConfig(scan_hole_limit=0.0).resolved()
+
+
+def test_load_data_appends_one_scan_variant_per_view_count():
+    """Every remesh variant, then one variant per view count, numbered on."""
+    from torch_acs.experiment import DATASETS, DatasetSpec, RunConfig, register_dataset
+    from torch_acs.experiment.data import load_data
+
+    calls = []
+
+    def recorder(cfg, split, pre, root):
+        calls.append((split, pre))
+        shape = Data(pos=torch.zeros(3, 3), face=torch.tensor([[0], [1], [2]]),
+                     y=torch.arange(3), x=torch.ones(3, 3))
+        return [shape], Data(pos=torch.zeros(3, 3)), {}
+
+    register_dataset(DatasetSpec("recorder", recorder), replace=True)
+    try:
+        data = load_data(RunConfig(dataset="recorder", input="xyz", remesh=500,
+                                   remesh_variants=2, scan_views="1,4", scan_hole_limit=3.0))
+    finally:
+        DATASETS.pop("recorder")
+    train = [pre for split, pre in calls if split == "train"]
+    assert len(data.train) == 4 and len(train) == 4
+    scans = [getattr(pre.transforms[0], "num_views", None) for pre in train]
+    assert scans == [None, None, 1, 4]
+    assert [pre.transforms[2].seed for pre in train[2:]] == [2, 3]
+
+
+def test_a_network_trained_on_scans_repairs_them_its_way(tmp_path):
+    from torch_acs.experiment import RunConfig, build_run_model
+    from torch_acs.pretrained import load_weights
+    from torch_acs.pretrained.model import export_weights
+
+    for views, limit, expected in (("1,2", 2.0, 2.0), ("", 2.0, float("inf")),
+                                   ("1", None, float("inf"))):
+        cfg = RunConfig(model="gcn", input="xyz", hidden=4, layers=1, head_hidden=8,
+                        scan_views=views, scan_hole_limit=limit)
+        path = tmp_path / f"w{len(views)}{limit}.pt"
+        export_weights(path, build_run_model(cfg.resolved(), 5), cfg.to_dict(),
+                       {"num_classes": 5})
+        assert load_weights(path).max_hole_perimeter == expected

@@ -101,10 +101,11 @@ class RunConfig:
                              "that many views about the vertical axis record, holes closed as "
                              "the shipped model closes them, then remeshed if --remesh "
                              "(torch_acs.transforms.SimulatedScan)")
-    scan_hole_limit: float = _f(float("inf"), "partial-scan augmentation: holes whose rim is "
-                                              "at most this many sqrt(area) long are closed, "
-                                              "longer ones stay open (a model exported from "
-                                              "the run uses it as its max_hole_perimeter)")
+    scan_hole_limit: Optional[float] = _f(None, "partial-scan augmentation: holes whose rim is "
+                                                "at most this many sqrt(area) long are closed, "
+                                                "longer ones stay open (default: every hole; "
+                                                "a model exported from the run repairs scans "
+                                                "the same way)")
     train_limit: Optional[int] = _f(None, "use only the first N train shapes")
     test_limit: Optional[int] = _f(None, "use only the first N test shapes")
     synthetic_train: int = _f(40, "synthetic: train shapes")
@@ -185,12 +186,16 @@ class RunConfig:
             counts = tuple(int(p) for p in parts)
         except ValueError:
             counts = ()
-        if not self.scan_hole_limit > 0:
+        if self.scan_hole_limit is not None and not self.scan_hole_limit > 0:
             raise ValueError(f"scan_hole_limit must be > 0 (got {self.scan_hole_limit!r})")
         if len(counts) != len(parts) or any(c < 1 for c in counts):
             raise ValueError(f"scan_views must be comma-separated positive integers, e.g. "
                              f"'1,2' (got {self.scan_views!r})")
         return counts
+
+    def hole_limit(self) -> float:
+        """``scan_hole_limit`` as a ``max_hole_perimeter`` (``inf``: every hole)."""
+        return float("inf") if self.scan_hole_limit is None else float(self.scan_hole_limit)
 
     def model_options(self) -> Dict[str, Any]:
         """Keyword arguments of :func:`torch_acs.models.build_model` for this run."""

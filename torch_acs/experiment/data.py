@@ -97,6 +97,10 @@ class KeepOriginalLabels(BaseTransform):
         return data
 
 
+#: Added to a training variant's remesh seed to seed its simulated scans.
+SCAN_SEED_OFFSET = 10 ** 6
+
+
 def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0,
                       scan_views: int = 0) -> Callable:
     """The run's pre-transform of one split: ``[scan] -> [remesh] ->
@@ -104,15 +108,17 @@ def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0,
     remeshes with a jittered target edge length (seeded by ``(cfg.seed, v)``);
     variant 0 and the test split use the deterministic remesh.  ``scan_views >
     0`` first replaces each shape by a simulated partial scan from that many
-    views (:class:`~torch_acs.transforms.scan.SimulatedScan`, seeded likewise)."""
+    views (:class:`~torch_acs.transforms.scan.SimulatedScan`, seeded by
+    :data:`SCAN_SEED_OFFSET` plus the remesh's seed)."""
     from torch_acs.transforms import shared_pre_transform
 
     steps: List[Callable] = []
     if scan_views:
         from torch_acs.transforms.scan import SimulatedScan
 
-        steps.append(SimulatedScan(scan_views, max_hole_perimeter=cfg.scan_hole_limit,
-                                   seed=1000 * cfg.seed + variant))
+        # a stream of its own: with the remesh's seed, turn and edge length would correlate
+        steps.append(SimulatedScan(scan_views, max_hole_perimeter=cfg.hole_limit(),
+                                   seed=SCAN_SEED_OFFSET + 1000 * cfg.seed + variant))
     if cfg.remesh:
         from torch_acs.transforms.remesh import RemeshTransform
 

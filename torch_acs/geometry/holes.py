@@ -293,11 +293,11 @@ class RepairedSurface(NamedTuple):
     capped: np.ndarray     # [F' + caps] bool: the faces added to close holes
     pieces: int            # connected pieces of the input
     small_pieces: int      # pieces left out (area under min_piece_area of the largest)
-    left_out_vertices: int  # the vertices of those pieces (kept in pos, in no face)
+    left_out_vertices: int  # the vertices of those pieces' faces (kept in pos)
     unpinched_faces: int   # faces dropped where holes touched at a vertex
     filled: Optional[FilledMesh]  # None: holes not closed (max_hole_perimeter None)
     root_area: float       # sqrt of the area of the faces kept before capping
-    limit: float           # the longest rim that was closed, in the mesh's units
+    limit: float           # rims up to this long (mesh units) were closed; 0 if none
 
 
 def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional[float] = 0.1,

@@ -366,6 +366,9 @@ def closest_points(src_pos: np.ndarray, src_face: np.ndarray, query_points: np.n
     if len(src_face) == 0:
         raise ValueError("the source mesh has no faces")
     tri = src_pos[src_face]  # [F, 3, 3]
+    if not (np.isfinite(tri).all() and np.isfinite(query).all()):
+        raise ValueError("closest_points: the mesh's vertices and the query points must be "
+                         "finite (found NaN or inf)")
     centroid = tri.mean(axis=1)
     face_radius = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
     best = np.full(len(query), np.inf)

@@ -282,8 +282,9 @@ class CorrespondenceModel(torch.nn.Module):
             if large:
                 note += (f"; {large} of the holes (closed or not) are longer than "
                          f"{PARTIAL_SCAN_RIM:g} sqrt(area): a large part of the surface is "
-                         f"missing (a partial scan), and the map is unreliable (a single-view "
-                         f"scan maps at about chance level)")
+                         f"missing (a partial scan), and the map is less reliable (a network "
+                         f"trained on closed bodies maps a single-view scan at about chance "
+                         f"level)")
             notes.append(note)
         return out.pos, out.face, notes
 
@@ -617,7 +618,7 @@ def load_weights(path: Union[str, os.PathLike], map_location: str = "cpu") -> Co
     net = build_run_model(cfg, num_classes)
     net.load_state_dict(stored["state_dict"])
     # a network trained on simulated scans runs with the hole repair of its training
-    limit = cfg.scan_hole_limit if cfg.scan_view_counts() else float("inf")
+    limit = cfg.hole_limit() if cfg.scan_view_counts() else float("inf")
     return CorrespondenceModel(net, stored["config"], stored["info"], max_hole_perimeter=limit)
 
 

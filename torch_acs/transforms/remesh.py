@@ -12,8 +12,8 @@ from torch_geometric.transforms import BaseTransform
 
 from ..geometry.mesh import without_unused_vertices
 from ..geometry.validation import MeshWarning
-from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, isotropic_remesh,
-                               resolution_edge_length)
+from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, closest_points,
+                               isotropic_remesh, resolution_edge_length)
 
 __all__ = ["RemeshTransform", "to_original_vertices"]
 
@@ -39,7 +39,8 @@ class RemeshTransform(BaseTransform):
       (``-1``, unlabelled, is carried like any label), and ``-1`` where that
       point lies on a face flagged in :obj:`data.face_unlabelled` (bool
       :math:`[F]`, e.g. the caps of
-      :class:`~torch_acs.transforms.scan.SimulatedScan`);
+      :class:`~torch_acs.transforms.scan.SimulatedScan`) and no unflagged
+      face is as near (the rim of a cap keeps its labels);
     * :obj:`data.orig_index` :math:`[3, N]` (long) and :obj:`data.orig_bary`
       :math:`[N, 3]` (float32): for every ORIGINAL vertex, the three corners
       (indices into the new vertices) of the remeshed face that holds its
@@ -154,12 +155,9 @@ class RemeshTransform(BaseTransform):
 
         y = getattr(data, "y", None)
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
-            fi, bary = closest_point_map(pos, face, new_pos)
-            labels = carry_labels(y.cpu().numpy(), face, fi, bary)
-            unlabelled = getattr(data, "face_unlabelled", None)
-            if isinstance(unlabelled, torch.Tensor) and unlabelled.numel() == len(face):
-                labels[unlabelled.cpu().numpy().astype(bool)[fi]] = -1
-            data.y = torch.from_numpy(labels).to(y.dtype)
+            data.y = torch.from_numpy(_carried_labels(
+                y.cpu().numpy(), pos, face, new_pos,
+                getattr(data, "face_unlabelled", None))).to(y.dtype)
         if self.keep_map:
             fi, bary = closest_point_map(new_pos, new_face, pos)
             data.orig_index = torch.from_numpy(np.ascontiguousarray(new_face[fi].T)).long()
@@ -179,6 +177,37 @@ class RemeshTransform(BaseTransform):
                 f"vertex_jitter={self.vertex_jitter}, seed={self.seed}, "
                 f"keep_map={self.keep_map}, on_failure={self.on_failure!r}, "
                 f"fallback={self.fallback})")
+
+
+def _carried_labels(labels: np.ndarray, pos: np.ndarray, face: np.ndarray,
+                    new_pos: np.ndarray, unlabelled) -> np.ndarray:
+    """``[N']``: the label of each new vertex's closest point on ``(pos, face)``;
+    ``-1`` where the closest point lies on a face flagged in ``unlabelled``
+    (``[F]`` bool tensor, or None) and no unflagged face is as near (a vertex
+    on the rim of a cap keeps the label of the surface it also lies on)."""
+    fi, bary = closest_point_map(pos, face, new_pos)
+    out = carry_labels(labels, face, fi, bary)
+    if unlabelled is None:
+        return out
+    flags = unlabelled.detach().cpu().numpy().astype(bool).reshape(-1)
+    if len(flags) != len(face):
+        raise ValueError(f"data.face_unlabelled has {len(flags)} entries for {len(face)} faces")
+    near_cap = np.flatnonzero(flags[fi])
+    if not len(near_cap):
+        return out
+    recorded = np.flatnonzero(~flags)
+    if not len(recorded):
+        out[near_cap] = -1
+        return out
+    query = new_pos[near_cap]
+    on_cap = np.einsum("qc,qcd->qd", bary[near_cap], pos[face[fi[near_cap]]])
+    on_rest, rest_fi, rest_bary = closest_points(pos, face[recorded], query)
+    tol = 1e-9 * float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+    rest = (np.linalg.norm(on_rest - query, axis=1)
+            <= np.linalg.norm(on_cap - query, axis=1) + tol)
+    out[near_cap[rest]] = carry_labels(labels, face[recorded], rest_fi[rest], rest_bary[rest])
+    out[near_cap[~rest]] = -1
+    return out
 
 
 def to_original_vertices(values: torch.Tensor, orig_index: torch.Tensor,

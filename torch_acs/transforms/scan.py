@@ -92,12 +92,16 @@ class SimulatedScan(BaseTransform):
         root_area = float(np.sqrt(face_areas(pos, face).sum()))
         if not np.isfinite(root_area) or root_area == 0:
             raise ValueError(f"SimulatedScan: the mesh's area is {root_area ** 2!r}")
+        tri = pos[face]
+        volume = float(np.einsum("fd,fd->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum())
+        if not volume > 0:
+            raise ValueError(f"SimulatedScan needs a closed, outward-wound mesh: its signed "
+                             f"volume is {volume / 6:.3g} (wound inward?)")
         turn = float(self._rng.uniform(0.0, 2.0 * np.pi))
         seen = scanned_faces(pos, face, view_directions(self.num_views, turn, self.up),
                              self.cell * root_area, self.tolerance * root_area)
         if not seen.any():
-            raise ValueError("SimulatedScan: no face of the mesh faces any view (is it wound "
-                             "inward?)")
+            raise ValueError("SimulatedScan: no face of the mesh faces any view")
         part_pos, part_face, kept = without_unused_vertices(pos, face[seen])
         out = repaired_surface(part_pos, part_face, self.min_piece_area,
                                self.max_hole_perimeter, "ears")
