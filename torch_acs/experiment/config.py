@@ -166,6 +166,7 @@ class RunConfig:
             raise ValueError(f"remesh must be >= 0 and remesh_variants >= 1 (got "
                              f"{self.remesh}, {self.remesh_variants})")
         self.scan_view_counts()
+        self.hole_limit()
         cfg = dataclasses.replace(self)
         if cfg.lr is None:
             cfg.lr = spec.lr
@@ -186,8 +187,6 @@ class RunConfig:
             counts = tuple(int(p) for p in parts)
         except ValueError:
             counts = ()
-        if self.scan_hole_limit is not None and not self.scan_hole_limit > 0:
-            raise ValueError(f"scan_hole_limit must be > 0 (got {self.scan_hole_limit!r})")
         if len(counts) != len(parts) or any(c < 1 for c in counts):
             raise ValueError(f"scan_views must be comma-separated positive integers, e.g. "
                              f"'1,2' (got {self.scan_views!r})")
@@ -195,7 +194,11 @@ class RunConfig:
 
     def hole_limit(self) -> float:
         """``scan_hole_limit`` as a ``max_hole_perimeter`` (``inf``: every hole)."""
-        return float("inf") if self.scan_hole_limit is None else float(self.scan_hole_limit)
+        if self.scan_hole_limit is None:
+            return float("inf")
+        if not self.scan_hole_limit > 0:
+            raise ValueError(f"scan_hole_limit must be > 0 (got {self.scan_hole_limit!r})")
+        return float(self.scan_hole_limit)
 
     def model_options(self) -> Dict[str, Any]:
         """Keyword arguments of :func:`torch_acs.models.build_model` for this run."""

@@ -324,10 +324,10 @@ def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional
         if small:
             left_out = len(np.unique(face[drop[piece]]))
             face = face[~drop[piece]]
-    root_area = float(np.sqrt(face_areas(pos, face).sum()))
     if max_hole_perimeter is None:
         return RepairedSurface(pos, face, np.zeros(len(face), dtype=bool), pieces, small,
-                               left_out, 0, None, root_area, 0.0)
+                               left_out, 0, None, float(np.sqrt(face_areas(pos, face).sum())),
+                               0.0)
     keep = unpinched(pos, face)
     unpinched_faces = int((~keep).sum())
     face = face[keep]

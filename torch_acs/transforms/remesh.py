@@ -17,6 +17,11 @@ from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, clo
 
 __all__ = ["RemeshTransform", "to_original_vertices"]
 
+#: Fields of a ``Data`` that describe its vertices and faces as they are; a
+#: transform that replaces the mesh drops them.
+MESH_FIELDS = ("edge_index", "edge_attr", "x", "normal", "albo_index", "albo_weight",
+               "face_unlabelled")
+
 
 class RemeshTransform(BaseTransform):
     r"""Replaces :obj:`data.pos` :math:`[N, 3]` / :obj:`data.face` :math:`[3, F]` by an
@@ -165,8 +170,7 @@ class RemeshTransform(BaseTransform):
             data.orig_num_nodes = num_nodes
         data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
         data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_t.dtype)
-        for key in ("edge_index", "edge_attr", "x", "normal", "albo_index", "albo_weight",
-                    "face_unlabelled"):
+        for key in MESH_FIELDS:
             if key in data:  # stale: they described the old vertices and faces
                 del data[key]
         return data
@@ -185,7 +189,7 @@ def _carried_labels(labels: np.ndarray, pos: np.ndarray, face: np.ndarray,
     ``-1`` where the closest point lies on a face flagged in ``unlabelled``
     (``[F]`` bool tensor, or None) and no unflagged face is as near (a vertex
     on the rim of a cap keeps the label of the surface it also lies on)."""
-    fi, bary = closest_point_map(pos, face, new_pos)
+    points, fi, bary = closest_points(pos, face, new_pos)
     out = carry_labels(labels, face, fi, bary)
     if unlabelled is None:
         return out
@@ -199,8 +203,7 @@ def _carried_labels(labels: np.ndarray, pos: np.ndarray, face: np.ndarray,
     if not len(recorded):
         out[near_cap] = -1
         return out
-    query = new_pos[near_cap]
-    on_cap = np.einsum("qc,qcd->qd", bary[near_cap], pos[face[fi[near_cap]]])
+    query, on_cap = new_pos[near_cap], points[near_cap]
     on_rest, rest_fi, rest_bary = closest_points(pos, face[recorded], query)
     tol = 1e-9 * float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
     rest = (np.linalg.norm(on_rest - query, axis=1)

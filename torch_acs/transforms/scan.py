@@ -11,6 +11,7 @@ from torch_geometric.transforms import BaseTransform
 from ..geometry.holes import repaired_surface
 from ..geometry.mesh import face_areas, without_unused_vertices
 from ..geometry.scans import scanned_faces, view_directions
+from .remesh import MESH_FIELDS
 
 __all__ = ["SimulatedScan"]
 
@@ -110,8 +111,7 @@ class SimulatedScan(BaseTransform):
         index = np.where(kept2 < len(kept), kept[np.minimum(kept2, len(kept) - 1)], -1)
         y = getattr(data, "y", None)
         num_nodes = data.num_nodes
-        for key in ("x", "edge_index", "edge_attr", "normal", "albo_index", "albo_weight",
-                    "orig_index", "orig_bary", "orig_num_nodes"):
+        for key in MESH_FIELDS + ("orig_index", "orig_bary", "orig_num_nodes"):
             if key in data:
                 del data[key]
         if isinstance(y, torch.Tensor) and y.dim() >= 1 and y.size(0) == num_nodes:
