@@ -28,12 +28,12 @@ def main(argv=None):
     p.add_argument("--remeshes", type=int, nargs="+", default=[1, 4])
     p.add_argument("--refine", nargs="+", default=["none"],
                    choices=["none", "zoomout", "symmetric-zoomout"])
-    p.add_argument("--orient", default="false", choices=["false", "true", "auto"])
+    p.add_argument("--orient", default="false", choices=["false", "true", "auto", "upright"])
     args = p.parse_args(argv)
     from torch_acs.metrics import princeton_scores
 
     model, shapes, _, geodesic = load_shipped(args)
-    orient = {"false": False, "true": True, "auto": "auto"}[args.orient]
+    orient = {"false": False, "true": True, "auto": "auto", "upright": "upright"}[args.orient]
     keys = [(r, refine) for r in args.remeshes for refine in args.refine]
     collected = {k: ([], []) for k in keys}
     seconds = {k: [] for k in keys}

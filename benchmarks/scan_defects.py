@@ -17,6 +17,16 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
   with the model's default (``left out``: pieces under a tenth of the largest
   one's area lose their faces) and with ``min_piece_area=None`` (``kept``: the
   sphere is a piece of the input with its own spectrum);
+- ``fin``: one triangle hung on an edge of the body, ``--fin-height`` metres
+  high (a non-manifold edge of three faces); mapped with the model's default
+  (``left out``: :func:`torch_acs.geometry.holes.fins`) and with
+  ``min_piece_area=None`` (``kept``: the remesher refuses the mesh, which is
+  then mapped unremeshed);
+- ``soup``: the body as a triangle soup (every face with its own corners, as
+  STL writes them), every corner moved by up to ``--soup-jitter`` metres in
+  each coordinate and stored in float32; mapped with the model's default
+  (``welded``: ``weld_tolerance``) and with ``weld_tolerance=0`` (``exact
+  weld``: only identical positions are one vertex);
 - ``partial V views``: what ``V`` orthographic views spaced evenly about the
   vertical axis (the first at a seeded random turn) record together, the faces
   each view sees front-on and unoccluded
@@ -89,6 +99,25 @@ def with_debris(pos: np.ndarray, face: np.ndarray, radius: float, seed: int):
             np.concatenate([face, sphere_face + len(pos)]))
 
 
+def with_fin(pos: np.ndarray, face: np.ndarray, height: float, seed: int):
+    """``(pos, face)`` with one triangle on an edge of a seeded face: its third
+    corner ``height`` above the edge's midpoint along the face's normal; the
+    body's vertices and faces come first."""
+    rng = np.random.default_rng(seed)
+    a, b, c = face[rng.integers(len(face))]
+    normal = np.cross(pos[b] - pos[a], pos[c] - pos[a])
+    tip = (pos[a] + pos[b]) / 2 + height * normal / np.linalg.norm(normal)
+    return np.concatenate([pos, [tip]]), np.concatenate([face, [[a, b, len(pos)]]])
+
+
+def triangle_soup(pos: np.ndarray, face: np.ndarray, jitter: float, seed: int):
+    """``(pos [3F, 3], face [F, 3])``: every face with its own three corners, each
+    moved by a seeded uniform offset of up to ``jitter`` in every coordinate."""
+    rng = np.random.default_rng(seed)
+    corners = pos[face.ravel()] + rng.uniform(-jitter, jitter, (face.size, 3))
+    return corners, np.arange(face.size).reshape(-1, 3)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--shapes", type=int, nargs="+", default=list(range(80, 90)),
@@ -102,8 +131,11 @@ def main(argv=None):
                    help="partial scans: the number of views of each")
     p.add_argument("--partial-limit", type=float, default=2.0,
                    help="partial scans are also mapped with max_hole_perimeter = this")
-    p.add_argument("--defects", nargs="+", choices=["holes", "debris", "partial"],
-                   default=["holes", "debris", "partial"])
+    p.add_argument("--fin-height", type=float, default=0.03)
+    p.add_argument("--soup-jitter", type=float, default=1e-7)
+    p.add_argument("--defects", nargs="+",
+                   choices=["holes", "debris", "partial", "fin", "soup"],
+                   default=["holes", "debris", "partial", "fin", "soup"])
     p.add_argument("--hole-filling", choices=["fan", "ears"], default=None,
                    help="the model's hole_filling (default: the model's own)")
     p.add_argument("--max-hole-perimeter", type=float, default=None,
@@ -128,15 +160,16 @@ def main(argv=None):
         model.hole_filling = args.hole_filling
     if args.max_hole_perimeter is not None:
         model.max_hole_perimeter = args.max_hole_perimeter
-    defaults = model.max_hole_perimeter, model.min_piece_area
+    defaults = model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance
     _, template = model._reference(None)
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     collected, per_shape, seconds = {}, [], []
 
-    def run(key, name, pos, face, target, body=None, fill=True, drop=True):
+    def run(key, name, pos, face, target, body=None, fill=True, drop=True, weld=True):
         model.max_hole_perimeter = (defaults[0] if fill is True else None if fill is False
                                     else fill)
         model.min_piece_area = defaults[1] if drop else None
+        model.weld_tolerance = defaults[2] if weld else 0.0
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -191,8 +224,20 @@ def main(argv=None):
             key = "debris " + ("left out" if drop else "kept")
             row["mean_error"][key] = run(key, name, debris_pos, debris_face, labels,
                                          body=len(pos), drop=drop)
+        if "fin" in args.defects:
+            fin_pos, fin_face = with_fin(pos, face, args.fin_height, args.seed + index)
+            for drop in (True, False):
+                key = "fin " + ("left out" if drop else "kept")
+                row["mean_error"][key] = run(key, name, fin_pos, fin_face, labels,
+                                             body=len(pos), drop=drop)
+        if "soup" in args.defects:
+            soup_pos, soup_face = triangle_soup(pos, face, args.soup_jitter, args.seed + index)
+            for weld in (True, False):
+                key = "soup " + ("welded" if weld else "exact weld")
+                row["mean_error"][key] = run(key, name, soup_pos, soup_face,
+                                             labels[face.ravel()], weld=weld)
         per_shape.append(row)
-    model.max_hole_perimeter, model.min_piece_area = defaults
+    model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance = defaults
     rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
             for key, (preds, targets) in collected.items()}
     for key, r in rows.items():
@@ -202,6 +247,7 @@ def main(argv=None):
               "vertices": args.vertices, "holes": args.holes, "hole_radius": args.hole_radius,
               "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
               "views": args.views, "partial_limit": args.partial_limit,
+              "fin_height": args.fin_height, "soup_jitter": args.soup_jitter,
               "defects": args.defects, "weights": args.weights,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,

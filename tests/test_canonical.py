@@ -105,11 +105,12 @@ def test_touching_parts_stay_apart(ring):
     _check_permutations(both_pos, both_face, out)
 
 
-def _check_permutations(pos, face, canon, times=6):
+def _check_permutations(pos, face, canon, times=6, **options):
     rng = np.random.default_rng(1)
     for _ in range(times):
         perm = rng.permutation(len(pos))
-        other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))])
+        other = canonical_mesh(pos[perm], np.argsort(perm)[face][rng.permutation(len(face))],
+                               **options)
         _same(other, canon)
         np.testing.assert_array_equal(other.index, canon.index[perm])
 
@@ -325,3 +326,48 @@ def test_a_canonical_mesh_is_its_own_canonical_mesh(ring):
         assert (again.welded, again.reversed, again.dropped, again.reoriented) == (0, 0, 0, 0)
         np.testing.assert_array_equal(again.isolated, first.isolated[:0] if not len(
             first.isolated) else np.unique(first.index[first.isolated]))
+
+
+def _soup(pos, face, jitter, seed=0):
+    """Every triangle with its own three corners (as STL writes them), each corner
+    moved by up to ``jitter`` in every coordinate."""
+    rng = np.random.default_rng(seed)
+    corners = pos[face.ravel()]
+    return corners + rng.uniform(-jitter, jitter, corners.shape), np.arange(corners.size // 3
+                                                                           ).reshape(-1, 3)
+
+
+def test_corners_a_roundoff_apart_are_welded_within_the_tolerance(ring):
+    pos, face, canon = ring
+    diagonal = np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))
+    soup_pos, soup_face = _soup(pos, face, 1e-8 * diagonal)
+    exact_only = canonical_mesh(soup_pos, soup_face)
+    assert exact_only.welded == 0 and len(exact_only.pos) == 3 * len(face)
+    out = canonical_mesh(soup_pos, soup_face, weld_tolerance=1e-6)
+    # the torus again: every vertex within the jitter of one of the torus's (the
+    # order differs where the jitter breaks ties of x), the faces the same triangles
+    assert len(out.pos) == len(pos) and out.welded == 3 * len(face) - len(pos)
+    gap = np.linalg.norm(out.pos[:, None] - canon.pos[None], axis=2)
+    match = gap.argmin(axis=1)
+    assert gap.min(axis=1).max() < 2e-8 * diagonal
+    assert len(np.unique(match)) == len(pos)
+    as_sets = lambda f: sorted(map(tuple, np.sort(f, axis=1)))  # noqa: E731
+    assert as_sets(match[out.face]) == as_sets(canon.face)
+    assert out.dropped == 0 and len(out.isolated) == 0
+    _check_permutations(soup_pos, soup_face, out, times=3, weld_tolerance=1e-6)
+    # a tolerance below the jitter welds only what happens to fall within it
+    assert len(canonical_mesh(soup_pos, soup_face, weld_tolerance=1e-10).pos) > 2 * len(pos)
+
+
+def test_snapping_moves_boundary_vertices_only():
+    from torch_acs.geometry.canonical import snapped_rims
+
+    pos, face = torus(NUM_MAJOR, NUM_MINOR)
+    np.testing.assert_array_equal(snapped_rims(pos, face, 1.0), pos)  # closed: no rim
+    opened = face[~(face == 0).any(axis=1)]  # a hole around vertex 0
+    snapped = snapped_rims(pos, opened, 10.0)  # every rim vertex joins one cluster
+    rim = np.unique(face[(face == 0).any(axis=1)])
+    rim = rim[rim != 0]
+    np.testing.assert_array_equal(np.delete(snapped, rim, axis=0), np.delete(pos, rim, axis=0))
+    smallest = pos[rim][np.lexsort(pos[rim].T[::-1])[0]]
+    np.testing.assert_array_equal(snapped[rim], np.broadcast_to(smallest, (len(rim), 3)))

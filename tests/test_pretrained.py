@@ -453,8 +453,11 @@ def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path
     errors = result["per_shape"][0]["mean_error"]
     assert set(errors) == {"closed", "holes r=0.06 filled", "holes r=0.06 open",
                            "partial 4 views", "partial 4 views, rims over 2 sqrt(area) open",
-                           "debris left out", "debris kept"}
+                           "debris left out", "debris kept", "fin left out", "fin kept",
+                           "soup welded", "soup exact weld"}
     assert errors["holes r=0.06 filled"] < errors["holes r=0.06 open"]
+    assert errors["fin left out"] == pytest.approx(errors["closed"], abs=1e-9)
+    assert errors["soup welded"] < errors["closed"] + 0.003 < errors["soup exact weld"] - 0.2
     assert errors["partial 4 views"] < errors["closed"] + 0.01
     assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])
 
@@ -522,3 +525,70 @@ def test_a_mesh_far_from_the_origin_is_centred_in_float64(model, template):
     np.testing.assert_allclose(data.x.numpy(), here.x.numpy(), atol=1e-3)
     shape, _ = model._canonical_shape(Data(pos=pos.float(), face=template.face), warn=False)
     assert shape.pos.dtype == torch.float64  # the centring's precision is kept
+
+
+def test_a_fin_and_corners_a_roundoff_apart_are_repaired(model, unseen, geodesic):
+    """A triangle hung on an edge of the unseen shape (a non-manifold edge, which
+    the remesher refuses) is left out with a warning; the same shape written as
+    a triangle soup whose corners differ by up to 1e-7 of the body's size (as an
+    STL exporter can leave them) is welded back. Both maps stay those of the shape
+    as given; welding identical positions only maps the soup at chance."""
+    mesh, truth = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    alone = scored(model.predict(mesh), truth, geodesic, "as given")[0]["mean_error"]
+    a, b, c = face[100]
+    normal = np.cross(pos[b] - pos[a], pos[c] - pos[a])
+    tip = (pos[a] + pos[b]) / 2 + 0.04 * normal / np.linalg.norm(normal)
+    finned = Data(pos=torch.tensor(np.concatenate([pos, [tip]]), dtype=torch.float32),
+                  face=torch.from_numpy(np.concatenate([face, [[a, b, len(pos)]]]).T.copy()))
+    with pytest.warns(UserWarning, match="1 faces of the mesh hang on non-manifold edges"):
+        pred = model.predict(finned)
+    fin = scored(pred[:len(pos)], truth, geodesic, "with a fin")[0]["mean_error"]
+    assert fin < alone + 0.002, (alone, fin)
+    rng = np.random.default_rng(0)
+    size = np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))
+    corners = pos[face.ravel()] + rng.uniform(-1e-7, 1e-7, (face.size, 3)) * size
+    soup = Data(pos=torch.from_numpy(corners), face=torch.arange(face.size).reshape(-1, 3).T)
+    corner_truth = truth[torch.from_numpy(face.ravel())]
+    welded = scored(model.predict(soup), corner_truth, geodesic, "soup")[0]["mean_error"]
+    assert welded < alone + 0.003, (alone, welded)
+    exact_only = load_weights_like(model, weld_tolerance=0.0)
+    with pytest.warns(UserWarning):  # every face its own piece: many small ones left out
+        apart = scored(exact_only.predict(soup), corner_truth, geodesic, "soup unwelded")[0]
+    assert apart["mean_error"] > 0.3, apart["mean_error"]
+    # measured here (2026-12-23): as given 0.0181, with the fin 0.0181, soup welded 0.0181,
+    # unwelded 0.5145 (tr_reg_080 / 084 / 088, soups of 1e-7 m: within 0.0006 of as given)
+
+
+def load_weights_like(model, **options):
+    from torch_acs.pretrained.model import CorrespondenceModel
+
+    return CorrespondenceModel(model.net, model.config.to_dict(), model.info,
+                               max_hole_perimeter=model.max_hole_perimeter,
+                               min_piece_area=model.min_piece_area,
+                               hole_filling=model.hole_filling, **options)
+
+
+def test_a_mesh_not_upright_is_warned_about_and_orient_upright_finds_its_up(model, unseen,
+                                                                           geodesic):
+    """The unseen shape written +z up (as many scanners write bodies): the plain map
+    is poor and predict says why; orient="upright" (24 rotations tried) maps it about
+    as well as the shape as given, and does not warn."""
+    import warnings
+
+    from torch_acs.pretrained.model import UP_TURNS, turned_about_centroid
+
+    mesh, truth = unseen
+    alone = scored(model.predict(mesh), truth, geodesic, "as given")[0]["mean_error"]
+    z_up = Data(pos=turned_about_centroid(mesh.pos, torch.tensor(UP_TURNS["+z"]).T),
+                face=mesh.face)
+    with pytest.warns(UserWarning, match="torso fits the reference's torso badly"):
+        plain = scored(model.predict(z_up), truth, geodesic, "+z up")[0]["mean_error"]
+    assert plain > 0.1, plain
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        found = model.predict(z_up, orient="upright")
+    assert not [w for w in caught if "torso fits" in str(w.message)]
+    upright = scored(found, truth, geodesic, "+z up, orient='upright'")[0]["mean_error"]
+    assert upright < alone + 0.005, (alone, upright)
+    # measured here (2026-12-23): as given 0.0181, +z up 0.1817 plain, 0.0184 upright

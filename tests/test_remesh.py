@@ -202,6 +202,27 @@ def test_a_crashing_or_hanging_remesher_becomes_a_clear_error(monkeypatch):
     assert int(kept.orig_index[kept.orig_bary[-1].argmax(), -1]) == 0
 
 
+def test_a_remesh_of_only_zero_area_faces_is_a_remesh_error(monkeypatch):
+    """A remesher output whose every face has zero area (met on an unwelded triangle
+    soup) is a RemeshError, which the transform's on_failure='keep' turns into the
+    mesh as it is, not an empty mesh that the closest-point map cannot use."""
+    import gpytoolbox
+
+    from torch_acs.geometry import remesh as rm
+    from torch_acs.geometry.validation import MeshWarning
+
+    pos, face = primitives.torus(16, 8)
+    flat = np.zeros((3, 3))
+    monkeypatch.setattr(gpytoolbox, "remesh_botsch",
+                        lambda v, f, **kwargs: (flat, np.array([[0, 1, 2]])))
+    with pytest.raises(rm.RemeshError, match="left no triangle of non-zero area"):
+        rm.isotropic_remesh(pos, face, rm.resolution_edge_length(pos, face, 100))
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T))
+    with pytest.warns(MeshWarning, match="used as it is"):
+        kept = RemeshTransform(100, on_failure="keep")(data.clone())
+    assert torch.equal(kept.pos, data.pos) and torch.equal(kept.face, data.face)
+
+
 def _botsch_failing_beyond_one_iteration(monkeypatch):
     """Makes gpytoolbox's remesher crash whenever it is asked for more than one
     iteration (the forked child inherits the patch), like it hangs on SCAPE mesh016."""

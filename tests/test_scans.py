@@ -258,3 +258,32 @@ def test_a_network_trained_on_scans_repairs_them_its_way(tmp_path):
         export_weights(path, build_run_model(cfg.resolved(), 5), cfg.to_dict(),
                        {"num_classes": 5})
         assert load_weights(path).max_hole_perimeter == expected
+
+
+def test_fins_on_non_manifold_edges_are_left_out():
+    """One triangle hung on an edge of a closed sphere makes that edge carry three
+    faces: it is a fin (left out, the sphere intact); a sheet as large as the
+    sphere glued along an edge is not; nothing is a fin on a manifold mesh."""
+    from torch_acs.geometry.holes import fins, repaired_surface
+    from torch_acs.geometry.mesh import mesh_edges
+
+    pos, face = primitives.icosphere(3)
+    assert not fins(pos, face, 0.1).any()
+    a, b = face[7, 0], face[7, 1]
+    fin_pos = np.concatenate([pos, [pos[a] * 1.3]])
+    fin_face = np.concatenate([face[:20], [[a, b, len(pos)]], face[20:]])
+    assert (mesh_edges(fin_face)[2] > 2).sum() == 1
+    found = fins(fin_pos, fin_face, 0.1)
+    assert np.flatnonzero(found).tolist() == [20]
+    out = repaired_surface(fin_pos, fin_face)
+    assert out.fin_faces == 1 and out.small_pieces == 0
+    np.testing.assert_array_equal(out.face, face)  # nothing capped: the sphere is closed
+    assert (mesh_edges(out.face)[2] == 2).all()
+    kept = repaired_surface(fin_pos, fin_face, min_piece_area=None)
+    assert kept.fin_faces == 0 and len(kept.face) == len(fin_face)
+    # a large sheet on that edge: two triangles spanning 2 x 2, more than 10 % of the
+    # sphere's area (4 pi), stays
+    far = pos[a] + 2.0 * np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    sheet_pos = np.concatenate([pos, far])
+    sheet_face = np.concatenate([face, [[a, b, len(pos)], [b, len(pos) + 1, len(pos)]]])
+    assert not fins(sheet_pos, sheet_face, 0.1).any()

@@ -47,22 +47,62 @@ def signed_volume(pos: np.ndarray, face: np.ndarray) -> float:
     return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
 
 
-def face_components(face: np.ndarray, num_nodes: int) -> np.ndarray:
-    """``[F]`` component label of each face (faces sharing an edge are connected)."""
-    _, face_edge, _ = mesh_edges(face, num_nodes)
+def face_components(face: np.ndarray, num_nodes: int, manifold: bool = False) -> np.ndarray:
+    """``[F]`` component label of each face (faces sharing an edge are connected;
+    with ``manifold=True`` only across edges of at most two faces, so that a fin
+    on a non-manifold edge is a component of its own)."""
+    _, face_edge, count = mesh_edges(face, num_nodes)
     f = len(face)
-    rows = np.repeat(np.arange(f), 3)
-    graph = sp.csr_matrix((np.ones(3 * f), (rows, f + face_edge.ravel())),
-                          shape=(f + int(face_edge.max()) + 1,) * 2)
+    rows, cols = np.repeat(np.arange(f), 3), face_edge.ravel()
+    if manifold:
+        joins = count[cols] <= 2
+        rows, cols = rows[joins], cols[joins]
+    graph = sp.csr_matrix((np.ones(len(rows)), (rows, f + cols)),
+                          shape=(f + len(count),) * 2)
     return connected_components(graph, directed=False)[1][:f]
 
 
-def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
+def snapped_rims(pos: np.ndarray, face: np.ndarray, tolerance: float) -> np.ndarray:
+    """``pos [N, 3]`` with the boundary vertices of ``face [F, 3]`` (on an edge of
+    one face) that lie within ``tolerance`` (mesh units) of another boundary
+    vertex moved onto one position: each cluster of such vertices (joined by
+    pairs closer than ``tolerance``) onto its lexicographically smallest
+    position, whatever the vertex order. Exporters that write each triangle
+    with its own corners (STL) or round the two sides of a seam differently
+    leave copies a few units of roundoff apart; inside the surface nothing
+    moves."""
+    from scipy.spatial import cKDTree
+
+    if tolerance <= 0 or len(face) == 0:
+        return pos
+    edges, _, count = mesh_edges(face, len(pos))
+    rim = np.unique(edges[count == 1])
+    if len(rim) < 2:
+        return pos
+    points = pos[rim]
+    pairs = cKDTree(points).query_pairs(tolerance, output_type="ndarray")
+    if len(pairs) == 0:
+        return pos
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                          shape=(len(rim),) * 2)
+    _, cluster = connected_components(graph, directed=False)
+    order = np.lexsort(points.T[::-1])
+    _, first = np.unique(cluster[order], return_index=True)  # smallest position of each
+    out = pos.copy()
+    out[rim] = points[order[first]][cluster]
+    return out
+
+
+def canonical_mesh(pos: np.ndarray, face: np.ndarray, weld_tolerance: float = 0.0
+                   ) -> CanonicalMesh:
     """The canonical representative of the mesh ``pos [N, 3]``, ``face [F, 3]``.
 
     * vertices at one position (``-0.0`` and ``0.0`` alike) become one
       (exporters split a surface at texture or normal seams that way), which
-      turns such seams back into interior edges. Only copies that are all on
+      turns such seams back into interior edges; with ``weld_tolerance > 0``,
+      boundary vertices closer than that fraction of the bounding-box diagonal
+      are first moved onto one position (:func:`snapped_rims`), so that
+      corners a roundoff apart weld too. Only copies that are all on
       the boundary are welded (and vertices in no face into any copy):
       coincident vertices inside the surface belong to parts that touch, and
       stay apart; no vertex is welded if welding would add non-manifold edges;
@@ -93,6 +133,9 @@ def canonical_mesh(pos: np.ndarray, face: np.ndarray) -> CanonicalMesh:
     roundoff = positions_roundoff(pos)
     pos, face = check_mesh(pos, face)
     pos = pos + 0.0  # -0.0 -> 0.0
+    if weld_tolerance > 0 and len(pos):
+        diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+        pos = snapped_rims(pos, face, weld_tolerance * diagonal)
     num_input_faces = len(face)
     # zero-area and repeated faces go first: they would count as neighbours across a
     # seam's boundary edges

@@ -294,6 +294,7 @@ class RepairedSurface(NamedTuple):
     pieces: int            # connected pieces of the input
     small_pieces: int      # pieces left out (area under min_piece_area of the largest)
     left_out_vertices: int  # the vertices of those pieces' faces (kept in pos)
+    fin_faces: int         # faces of small fins on non-manifold edges left out (see fins)
     unpinched_faces: int   # faces dropped where holes touched at a vertex
     filled: Optional[FilledMesh]  # None: holes not closed (max_hole_perimeter None)
     root_area: float       # sqrt of the area of the faces kept before capping
@@ -310,12 +311,37 @@ def piece_areas(pos: np.ndarray, face: np.ndarray):
     return piece, np.bincount(piece, weights=face_areas(pos, face))
 
 
+def fins(pos: np.ndarray, face: np.ndarray, min_area: float) -> np.ndarray:
+    """``[F]`` bool: the faces of the fins of ``face [F, 3]``: pieces joined to
+    the rest only across non-manifold edges (three or more faces) whose area is
+    under ``min_area`` times the largest piece's. Pieces here are
+    :func:`~torch_acs.geometry.canonical.face_components` with ``manifold=True``
+    (faces joined across edges of two faces only). Without the fins the edges
+    they hung on have two faces again, as the remesher and the boundary
+    following of :func:`fill_holes` need; a large sheet on a non-manifold edge
+    (two bodies glued along an edge) is not a fin and stays."""
+    from .canonical import face_components
+    from .mesh import face_areas, mesh_edges
+
+    face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
+    _, face_edge, count = mesh_edges(face, len(pos))
+    on_fin_edge = (count[face_edge] > 2).any(axis=1)
+    if not on_fin_edge.any():
+        return np.zeros(len(face), dtype=bool)
+    piece = face_components(face, len(pos), manifold=True)
+    area = np.bincount(piece, weights=face_areas(pos, face))
+    hangs = np.zeros(len(area), dtype=bool)
+    hangs[piece[on_fin_edge]] = True
+    return (hangs & (area < min_area * area.max()))[piece]
+
+
 def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional[float] = 0.1,
                      max_hole_perimeter: Optional[float] = float("inf"),
                      method: str = "ears") -> RepairedSurface:
     """A scanned surface made ready for spectral features: the faces of the
     connected pieces whose area is under ``min_piece_area`` times the largest
-    one's left out (``None``: all kept), the holes that touch at vertices
+    one's left out, and those of the fins as small on non-manifold edges
+    (:func:`fins`; ``None``: all kept), the holes that touch at vertices
     joined (:func:`unpinched`), and every hole whose rim is at most
     ``max_hole_perimeter * sqrt(area)`` long closed (:func:`fill_holes` with
     ``method``; ``None``: none closed, and no unpinching)."""
@@ -323,7 +349,11 @@ def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional
 
     pos = np.asarray(pos, dtype=np.float64)
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
-    pieces = small = left_out = unpinched_faces = 0
+    pieces = small = left_out = unpinched_faces = fin_faces = 0
+    if min_piece_area is not None and len(face):
+        fin = fins(pos, face, min_piece_area)
+        fin_faces = int(fin.sum())
+        face = face[~fin]
     if min_piece_area is not None and len(face):
         piece, area = piece_areas(pos, face)
         pieces = len(area)
@@ -334,8 +364,8 @@ def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional
             face = face[~drop[piece]]
     if max_hole_perimeter is None:
         return RepairedSurface(pos, face, np.zeros(len(face), dtype=bool), pieces, small,
-                               left_out, 0, None, float(np.sqrt(face_areas(pos, face).sum())),
-                               0.0)
+                               left_out, fin_faces, 0, None,
+                               float(np.sqrt(face_areas(pos, face).sum())), 0.0)
     keep = unpinched(pos, face)
     unpinched_faces = int((~keep).sum())
     face = face[keep]
@@ -345,4 +375,4 @@ def repaired_surface(pos: np.ndarray, face: np.ndarray, min_piece_area: Optional
     filled = fill_holes(pos, face, limit, method=method)
     capped = np.arange(len(filled.face)) >= len(face)
     return RepairedSurface(filled.pos, filled.face, capped, pieces, small, left_out,
-                           unpinched_faces, filled, root_area, limit)
+                           fin_faces, unpinched_faces, filled, root_area, limit)

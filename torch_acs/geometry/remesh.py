@@ -151,6 +151,11 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
         new_pos, new_face = _stepwise_botsch(pos, face, float(target_edge), int(iterations),
                                              error)
     new_pos, new_face = _without_degenerate_faces(new_pos, new_face)
+    if len(new_face) == 0:
+        raise RemeshError(f"isotropic remeshing of a mesh with {len(pos)} vertices and "
+                          f"{len(face)} faces (target edge {float(target_edge):.4g}) left no "
+                          f"triangle of non-zero area (a mesh of many tiny pieces, e.g. "
+                          f"unwelded triangles, can do this)")
     if jitter > 0:
         rng = np.random.default_rng(seed)
         moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
@@ -186,10 +191,15 @@ STEP_TIMEOUT_FRACTION = 0.25
 
 
 def _botsch_child(conn, pos, face, target_edge, iterations):
+    import sys
+
     import gpytoolbox as gp
 
-    new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=iterations,
-                                         h=target_edge, project=True)
+    try:
+        new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=iterations,
+                                             h=target_edge, project=True)
+    except Exception:  # refused: the parent's RemeshError says why; no child traceback
+        sys.exit(1)
     conn.send((np.asarray(new_pos, dtype=np.float64), np.asarray(new_face, dtype=np.int64)))
     conn.close()
 

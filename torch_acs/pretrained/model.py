@@ -71,6 +71,55 @@ def torso_residual(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor,
     return float(((scale * X - Y) ** 2).sum(1).mean().sqrt() / (Y ** 2).sum(1).mean().sqrt())
 
 
+def torso_fit(pos: Tensor, ref_pos: Tensor, pred: Tensor, mask: Tensor):
+    r"""``(residual, rotation [3, 3] float64)``: the rotation :math:`R` and scale
+    :math:`s` that best carry the torso points of ``pos`` (those with
+    ``mask[pred[i]]``) onto their predicted reference points, both sets centred
+    (least squares over all rotations, :math:`R = V \operatorname{diag}(1, 1,
+    \det VU^\top) U^\top` from the SVD :math:`X^\top Y = U S V^\top`), and the
+    rms distance of :math:`s R X` from :math:`Y` over the rms spread of
+    :math:`Y`, as :func:`torso_residual`. A good map of any pose fits with a
+    small residual; the network maps a body that is not +y up, or that faces
+    away from the way its training shapes face, so badly that no rotation fits
+    (measured in the README's "Up axis" table)."""
+    X, Y = _torso_pairs(pos, ref_pos, pred, mask)
+    U, S, Vt = torch.linalg.svd(X.T @ Y)
+    d = torch.sign(torch.linalg.det(Vt.T @ U.T))
+    D = torch.tensor([1.0, 1.0, float(d)], dtype=torch.float64)
+    rotation = Vt.T @ torch.diag(D) @ U.T
+    scale = (S * D).sum() / (X * X).sum().clamp_min(1e-30)
+    residual = ((scale * X @ rotation.T - Y) ** 2).sum(1).mean().sqrt()
+    return float(residual / (Y ** 2).sum(1).mean().sqrt()), rotation
+
+
+#: The turns of ``predict(orient="upright")``: for each axis direction of a
+#: mesh's frame, a rotation (applied as ``R @ p``) that takes it to +y, the
+#: reference's up.
+UP_TURNS = {
+    "+y": ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
+    "-y": ((1, 0, 0), (0, -1, 0), (0, 0, -1)),
+    "+z": ((1, 0, 0), (0, 0, 1), (0, -1, 0)),
+    "-z": ((1, 0, 0), (0, 0, -1), (0, 1, 0)),
+    "+x": ((0, -1, 0), (1, 0, 0), (0, 0, 1)),
+    "-x": ((0, 1, 0), (-1, 0, 0), (0, 0, 1)),
+}
+
+
+def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
+    """``pos [N, 3]`` rotated by ``rotation [3, 3]`` (``R @ p``) about its centroid,
+    in float64, returned in ``pos``'s dtype."""
+    rotation = torch.as_tensor(rotation, dtype=torch.float64)
+    centre = pos.double().mean(0)
+    return ((pos.double() - centre) @ rotation.T + centre).to(pos.dtype)
+
+
+#: ``predict`` warns when the torso of its map fits the reference's worse than
+#: this (:func:`torso_fit`): the FAUST test shapes as given fitted at 0.57 or
+#: less, the same shapes +z up, upside down or +x up at 0.75 or more (README,
+#: "Up axis").
+UPRIGHT_RESIDUAL = 0.6
+
+
 def turned_is_less_torn(mesh: Data, ref_pos: Tensor, given: Tensor, turned: Tensor) -> bool:
     """The choice of ``predict(orient="auto")`` between two maps of ``mesh`` to the
     reference (positions ``ref_pos``): whether ``turned`` (the map of the mesh
@@ -139,6 +188,12 @@ def far_offset(pos: np.ndarray) -> Optional[np.ndarray]:
     return centre if np.linalg.norm(centre) > FAR_FROM_ORIGIN * max(diagonal, 1e-300) else None
 
 
+#: Boundary vertices closer than this fraction of the bounding-box diagonal are
+#: welded by :meth:`CorrespondenceModel.predict` (2 micrometres on a 2 m body; a
+#: scan's vertices lie a millimetre or more apart).
+WELD_TOLERANCE = 1e-6
+
+
 #: Connected pieces of at least this fraction of the largest one's area are
 #: bodies (or large objects) for the multi-piece warning of :meth:`CorrespondenceModel.prepare`.
 LARGE_PIECE_FRACTION = 0.1
@@ -205,21 +260,29 @@ class CorrespondenceModel(torch.nn.Module):
             scans, whose holes were repaired that way)
         min_piece_area (float, optional): Connected pieces of the mesh with
             less than this fraction of the largest piece's area are left out of
-            the network's input (scanned debris, props, floor fragments); their
-            vertices get the map of the closest point of the rest. ``None``
-            keeps every piece (each then gets its own spectrum). (default:
-            ``0.1``)
+            the network's input (scanned debris, props, floor fragments), and
+            so are fins as small on non-manifold edges
+            (:func:`~torch_acs.geometry.holes.fins`); their vertices get the map
+            of the closest point of the rest. ``None`` keeps every piece (each
+            then gets its own spectrum) and every fin. (default: ``0.1``)
         hole_filling (str, optional): How holes are closed: ``"fan"`` (a fan
             from a new vertex at each hole's centre) or ``"ears"`` (ear
             clipping without new vertices, which zips slits across their
             width); see :func:`~torch_acs.geometry.holes.fill_holes`.
             (default: ``"ears"``)
+        weld_tolerance (float, optional): Boundary vertices closer than this
+            fraction of the mesh's bounding-box diagonal are welded into one
+            (:func:`~torch_acs.geometry.canonical.snapped_rims`), as vertices at
+            one position always are: files that write every triangle with its
+            own corners (STL) can round them apart. ``0`` welds identical
+            positions only. (default: :data:`WELD_TOLERANCE`)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
                  info: Optional[Dict[str, Any]] = None,
                  max_hole_perimeter: Optional[float] = float("inf"),
-                 min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears"):
+                 min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears",
+                 weld_tolerance: Optional[float] = None):
         super().__init__()
         from torch_acs.experiment import RunConfig
         from torch_acs.experiment.data import pre_transform_for
@@ -232,6 +295,11 @@ class CorrespondenceModel(torch.nn.Module):
         if hole_filling not in ("fan", "ears"):
             raise ValueError(f"hole_filling must be 'fan' or 'ears', got {hole_filling!r}")
         self.hole_filling = hole_filling
+        weld_tolerance = WELD_TOLERANCE if weld_tolerance is None else float(weld_tolerance)
+        if not 0 <= weld_tolerance < 0.01:
+            raise ValueError(f"weld_tolerance is a fraction of the bounding-box diagonal in "
+                             f"[0, 0.01), got {weld_tolerance!r}")
+        self.weld_tolerance = weld_tolerance
         self.pre_transform = pre_transform_for(self.config, "test")
 
     @property
@@ -343,6 +411,13 @@ class CorrespondenceModel(torch.nn.Module):
                 f"together are mapped at about chance level; predict each body separately "
                 f"(torch_acs.geometry.canonical.face_components numbers them) or cut the "
                 f"object away")
+        if out.fin_faces:
+            notes.append(
+                f"{out.fin_faces} faces of the mesh hang on non-manifold edges (edges of three "
+                f"or more faces) as fins of less than {self.min_piece_area:g} of the largest "
+                f"piece's area and were left out of the network's input (the remesher needs "
+                f"two faces per edge); their other vertices get the map of the closest point "
+                f"of the rest")
         if out.small_pieces:
             notes.append(
                 f"{out.small_pieces} of the mesh's {out.pieces} connected pieces have less "
@@ -427,7 +502,8 @@ class CorrespondenceModel(torch.nn.Module):
         offset = far_offset(pos_np)
         if offset is not None:  # far from the origin: centre in float64 first
             pos_np = pos_np.astype(np.float64) - offset
-        canon = canonical_mesh(pos_np, mesh.face.detach().cpu().numpy().T)
+        canon = canonical_mesh(pos_np, mesh.face.detach().cpu().numpy().T,
+                               weld_tolerance=self.weld_tolerance)
         coarse = COARSE_FRACTION * (self.config.remesh or 0)
         if len(canon.pos) < coarse:
             notes.append(f"the mesh has only {len(canon.pos)} vertices: below about "
@@ -451,7 +527,8 @@ class CorrespondenceModel(torch.nn.Module):
 
     def _canonical_shape(self, mesh: MeshLike, warn: bool = True):
         """``(shape, index)``: the canonical mesh of ``mesh`` as a ``Data`` (``pos`` in
-        the dtype given, exact: its positions are the input's; for a mesh far from
+        the dtype given, exact: its positions are the input's, boundary vertices
+        welded within ``weld_tolerance`` aside; for a mesh far from
         the origin, centred and in float64, see :func:`far_offset`) and the
         canonical vertex of each input vertex."""
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
@@ -536,6 +613,17 @@ class CorrespondenceModel(torch.nn.Module):
         because refined maps are smooth by construction, and a smooth map can
         still be a mirror image of the right one.
 
+        ``orient="upright"`` also finds which way is up: the network maps the
+        mesh under each of the 24 rotations that take one of its axis
+        directions to +y and then turn it about +y by a multiple of 90 degrees
+        (:data:`UP_TURNS`), the map whose torso fits the reference's best
+        (:func:`torso_fit`, a rotation fitted by least squares) wins, and the
+        network runs on the mesh turned by that rotation and the fitted one
+        (:meth:`_upright`): 25 passes. For meshes whose up axis is unknown
+        (+z up from many scanners, upside down). Without it, a map whose torso
+        fits worse than :data:`UPRIGHT_RESIDUAL` is warned about (such a mesh
+        is not +y up, or faces another way; the check needs the reference).
+
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
         ``k`` = 20 → 80 in steps of 5): smoother, fewer far-off vertices,
@@ -562,8 +650,8 @@ class CorrespondenceModel(torch.nn.Module):
         if refine not in (None, "zoomout", "symmetric-zoomout"):
             raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
                              f"{refine!r}")
-        if orient not in (False, True, "auto"):
-            raise ValueError(f"orient must be False, True or 'auto', got {orient!r}")
+        if orient not in (False, True, "auto", "upright"):
+            raise ValueError(f"orient must be False, True, 'auto' or 'upright', got {orient!r}")
         self._check_remeshes(remeshes)
         # Every step (the turn, the choice of "auto", the refinement) works on the
         # canonical mesh (seams welded, winding coherent and outward), and the map is
@@ -580,10 +668,14 @@ class CorrespondenceModel(torch.nn.Module):
             chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
             shape, pred = candidates[chosen], maps[chosen]
         else:
-            if orient:
+            if orient == "upright":
+                shape = self._upright(shape, reference)
+            elif orient:
                 shape = self._oriented(shape, reference)
             pred = self._scores(shape, warn=False, is_canonical=not orient,
                                 remeshes=remeshes).argmax(dim=1)
+        if orient != "upright":
+            self._warn_if_posed_unlike_training(shape, pred, reference)
         if refine is None:
             return pred[index]
         from torch_acs.refine import laplacian_basis, zoomout
@@ -652,6 +744,68 @@ class CorrespondenceModel(torch.nn.Module):
         out.yaw = yaw
         return out
 
+    def _upright(self, shape: Data, reference: Optional[MeshLike]) -> Data:
+        """``predict(orient="upright")``'s turn of a canonical ``shape``: the
+        network's map of the shape under each of the 24 rotations that take an
+        axis direction to +y (:data:`UP_TURNS`) and then turn about +y by 0, 90,
+        180 or 270 degrees; the map whose torso fits the reference's best
+        (:func:`torso_fit`) wins, and the shape is turned by that rotation
+        followed by the fit's own. The rotation (``R @ p`` about the centroid,
+        float64 ``[3, 3]``) is in the result's ``rotation``; the shape itself
+        when no map puts 10 vertices on the torso."""
+        import math
+
+        _, ref = self._reference(reference)
+        mask = torso_mask(ref.pos)
+        pos = shape.pos.detach().cpu()
+        best = None
+        for turn in UP_TURNS.values():
+            for start in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
+                c, s = math.cos(start), math.sin(start)
+                about_y = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
+                                       dtype=torch.float64)
+                start_rotation = about_y @ torch.tensor(turn, dtype=torch.float64)
+                turned = turned_about_centroid(pos, start_rotation)
+                pred = self._scores(Data(pos=turned, face=shape.face), warn=False).argmax(dim=1)
+                if int(mask[pred].sum()) < 10:
+                    continue
+                residual, fitted = torso_fit(turned, ref.pos, pred, mask)
+                if best is None or residual < best[0]:
+                    best = (residual, fitted @ start_rotation)
+        rotation = torch.eye(3, dtype=torch.float64) if best is None else best[1]
+        out = Data(pos=turned_about_centroid(pos, rotation), face=shape.face)
+        out.rotation = rotation
+        return out
+
+    def _warn_if_posed_unlike_training(self, shape: Data, pred: Tensor,
+                                       reference: Optional[MeshLike]) -> None:
+        """A :class:`~torch_acs.geometry.MeshWarning` when the torso of the map
+        ``pred`` of ``shape`` fits the reference's worse than
+        :data:`UPRIGHT_RESIDUAL` (:func:`torso_fit`): a body that is not +y up
+        or faces another way than the training shapes is mapped at about chance.
+        Skipped when the reference cannot be read (the default one is the FAUST
+        template of ``$TORCH_ACS_FAUST``)."""
+        import warnings
+
+        from torch_acs.geometry import MeshWarning
+
+        try:
+            _, ref = self._reference(reference)
+        except (OSError, ValueError):
+            return
+        mask = torso_mask(ref.pos)
+        if int(mask[pred].sum()) < 10:
+            residual = float("inf")
+        else:
+            residual = torso_fit(shape.pos.detach().cpu(), ref.pos, pred, mask)[0]
+        if residual > UPRIGHT_RESIDUAL:
+            warnings.warn(
+                f"the map's torso fits the reference's torso badly (residual "
+                f"{residual:.2f} > {UPRIGHT_RESIDUAL:g}, torso_fit): the body is probably not "
+                f"+y up, or faces another way than the training shapes, and is then mapped "
+                f"at about chance level; predict(mesh, orient='upright') searches 24 "
+                f"rotations, orient=True turns about +y only", MeshWarning, stacklevel=3)
+
     def _reference(self, reference: Optional[MeshLike]):
         """``(key, Data)`` of the reference mesh; the default FAUST template is read
         once per model (keyed by its location), others are keyed by their content."""
@@ -705,7 +859,8 @@ class CorrespondenceModel(torch.nn.Module):
         shown = [f"{k}={self.info[k]!r}" for k in keys if k in self.info]
         return ", ".join(shown + [f"max_hole_perimeter={self.max_hole_perimeter!r}",
                                   f"min_piece_area={self.min_piece_area!r}",
-                                  f"hole_filling={self.hole_filling!r}"])
+                                  f"hole_filling={self.hole_filling!r}",
+                                  f"weld_tolerance={self.weld_tolerance!r}"])
 
 
 def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: Dict[str, Any],

@@ -1,0 +1,80 @@
+"""The rotation fit behind predict's upright warning and orient="upright"
+(torch_acs.pretrained.model.torso_fit, UP_TURNS), on synthetic point sets."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torch_acs.pretrained.model import (UP_TURNS, rotate_about_y, torso_fit, torso_mask,
+                                        turned_about_centroid)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """Points of a body-sized box (metres, +y up) and its torso mask."""
+    gen = torch.Generator().manual_seed(0)
+    pos = (torch.rand(3000, 3, generator=gen, dtype=torch.float64) - 0.5) \
+        * torch.tensor([0.6, 1.7, 0.3], dtype=torch.float64)
+    mask = torso_mask(pos)
+    assert 200 < int(mask.sum()) < 3000
+    return pos, mask
+
+
+def _rotation(seed):
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return torch.from_numpy(q * np.linalg.det(q))  # proper
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_rigidly_moved_and_scaled_copy_fits_exactly(reference, seed):
+    ref, mask = reference
+    R = _rotation(seed)
+    pos = 1.7 * ref @ R.T + torch.tensor([3.0, -1.0, 0.5], dtype=torch.float64)
+    residual, rotation = torso_fit(pos, ref, torch.arange(len(ref)), mask)
+    assert residual < 1e-10
+    # the fit carries the mesh onto the reference: its rotation undoes R
+    torch.testing.assert_close(rotation, R.T, atol=1e-10, rtol=0)
+    assert abs(float(torch.linalg.det(rotation)) - 1) < 1e-12
+
+
+def test_a_mirror_image_is_not_fitted_by_a_reflection(reference):
+    """The fit is over rotations only: a mirrored copy (which a reflection would
+    fit exactly) leaves a residual."""
+    ref, mask = reference
+    mirrored = ref * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    residual, rotation = torso_fit(mirrored, ref, torch.arange(len(ref)), mask)
+    assert residual > 0.1 and float(torch.linalg.det(rotation)) > 0
+
+
+def test_a_scrambled_map_fits_badly(reference):
+    ref, mask = reference
+    pred = torch.randperm(len(ref), generator=torch.Generator().manual_seed(1))
+    assert torso_fit(ref, ref, pred, mask)[0] > 0.9
+
+
+def test_up_turns_are_rotations_taking_their_axis_to_plus_y():
+    axes = {"x": 0, "y": 1, "z": 2}
+    assert sorted(UP_TURNS) == sorted(f"{s}{a}" for s in "+-" for a in "xyz")
+    for name, turn in UP_TURNS.items():
+        R = torch.tensor(turn, dtype=torch.float64)
+        torch.testing.assert_close(R @ R.T, torch.eye(3, dtype=torch.float64))
+        assert float(torch.linalg.det(R)) == 1.0
+        up = torch.zeros(3, dtype=torch.float64)
+        up[axes[name[1]]] = 1.0 if name[0] == "+" else -1.0
+        torch.testing.assert_close(R @ up, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))
+
+
+def test_turning_about_the_centroid(reference):
+    ref, _ = reference
+    R = _rotation(3)
+    out = turned_about_centroid(ref.float(), R)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out.double().mean(0), ref.mean(0), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.double() - out.double().mean(0),
+                               (ref - ref.mean(0)) @ R.T, atol=1e-5, rtol=0)
+    # the same turn as rotate_about_y for a turn about +y
+    c, s = math.cos(0.7), math.sin(0.7)
+    about_y = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    torch.testing.assert_close(turned_about_centroid(ref, about_y), rotate_about_y(ref, 0.7))
