@@ -78,3 +78,42 @@ def test_turning_about_the_centroid(reference):
     c, s = math.cos(0.7), math.sin(0.7)
     about_y = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
     torch.testing.assert_close(turned_about_centroid(ref, about_y), rotate_about_y(ref, 0.7))
+
+
+class _Stub:
+    """What CorrespondenceModel._warn_if_posed_unlike_training reads of a model."""
+
+    def __init__(self, ref=None):
+        self.ref = ref
+
+    def _reference(self, reference):
+        if self.ref is None:
+            raise FileNotFoundError("no template here")
+        return "key", self.ref
+
+
+def _check(stub, pos, pred):
+    import warnings
+
+    from torch_geometric.data import Data
+
+    from torch_acs.pretrained.model import CorrespondenceModel
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        CorrespondenceModel._warn_if_posed_unlike_training(stub, Data(pos=pos), pred, None)
+    return [str(w.message) for w in caught]
+
+
+def test_the_upright_warning(reference):
+    from torch_geometric.data import Data
+
+    ref, _ = reference
+    stub = _Stub(Data(pos=ref))
+    identity = torch.arange(len(ref))
+    assert _check(stub, 2.0 * ref @ _rotation(4).T, identity) == []  # a good map: silent
+    scrambled = torch.randperm(len(ref), generator=torch.Generator().manual_seed(2))
+    messages = _check(stub, ref, scrambled)
+    assert len(messages) == 1 and "orient='upright'" in messages[0]
+    assert _check(_Stub(), ref, scrambled) == []  # no reference to compare with
+    assert _check(_Stub(Data(pos=1000 * ref)), ref, scrambled) == []  # not the FAUST frame

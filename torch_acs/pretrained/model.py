@@ -118,6 +118,9 @@ def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
 #: less, the same shapes +z up, upside down or +x up at 0.75 or more (README,
 #: "Up axis").
 UPRIGHT_RESIDUAL = 0.6
+#: A reference with fewer vertices in :func:`torso_mask` is not in the FAUST
+#: frame (metres, +y up; the template has 993), and the check is skipped.
+MIN_TORSO = 100
 
 
 def turned_is_less_torn(mesh: Data, ref_pos: Tensor, given: Tensor, turned: Tensor) -> bool:
@@ -784,7 +787,8 @@ class CorrespondenceModel(torch.nn.Module):
         :data:`UPRIGHT_RESIDUAL` (:func:`torso_fit`): a body that is not +y up
         or faces another way than the training shapes is mapped at about chance.
         Skipped when the reference cannot be read (the default one is the FAUST
-        template of ``$TORCH_ACS_FAUST``)."""
+        template of ``$TORCH_ACS_FAUST``) or is not in the FAUST frame (fewer
+        than :data:`MIN_TORSO` vertices in :func:`torso_mask`)."""
         import warnings
 
         from torch_acs.geometry import MeshWarning
@@ -794,6 +798,8 @@ class CorrespondenceModel(torch.nn.Module):
         except (OSError, ValueError):
             return
         mask = torso_mask(ref.pos)
+        if int(mask.sum()) < MIN_TORSO:
+            return
         if int(mask[pred].sum()) < 10:
             residual = float("inf")
         else:
