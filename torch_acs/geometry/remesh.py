@@ -191,10 +191,12 @@ STEP_TIMEOUT_FRACTION = 0.25
 
 
 def _botsch_child(conn, pos, face, target_edge, iterations):
+    import faulthandler
     import sys
 
     import gpytoolbox as gp
 
+    faulthandler.disable()  # a crash here is the parent's RemeshError, not a dump in its log
     try:
         new_pos, new_face = gp.remesh_botsch(pos, face.astype(np.int32), i=iterations,
                                              h=target_edge, project=True)
