@@ -134,15 +134,19 @@ def turned_is_less_torn(mesh: Data, ref_pos: Tensor, given: Tensor, turned: Tens
     return tears[1] < tears[0]
 
 
-def rotate_about_y(pos: Tensor, angle: float) -> Tensor:
-    """``pos [N, 3]`` turned by ``angle`` (radians, the convention of
-    :func:`yaw_to_reference`) about the vertical line through its centroid."""
+def about_y(angle: float) -> Tensor:
+    """The rotation (float64 ``[3, 3]``, applied as ``R @ p``) by ``angle`` (radians,
+    the convention of :func:`yaw_to_reference`) about the vertical axis +y."""
     import math
 
     c, s = math.cos(angle), math.sin(angle)
-    rot = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64)
-    centre = pos.double().mean(0)
-    return ((pos.double() - centre) @ rot.T + centre).to(pos.dtype)
+    return torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64)
+
+
+def rotate_about_y(pos: Tensor, angle: float) -> Tensor:
+    """``pos [N, 3]`` turned by ``angle`` (radians, the convention of
+    :func:`yaw_to_reference`) about the vertical line through its centroid."""
+    return turned_about_centroid(pos, about_y(angle))
 
 
 def connectivity_signature(face: Tensor, num_nodes: int) -> Dict[str, Any]:
@@ -764,10 +768,7 @@ class CorrespondenceModel(torch.nn.Module):
         best = None
         for turn in UP_TURNS.values():
             for start in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
-                c, s = math.cos(start), math.sin(start)
-                about_y = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
-                                       dtype=torch.float64)
-                start_rotation = about_y @ torch.tensor(turn, dtype=torch.float64)
+                start_rotation = about_y(start) @ torch.tensor(turn, dtype=torch.float64)
                 turned = turned_about_centroid(pos, start_rotation)
                 pred = self._scores(Data(pos=turned, face=shape.face), warn=False).argmax(dim=1)
                 if int(mask[pred].sum()) < 10:
