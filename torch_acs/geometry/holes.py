@@ -301,13 +301,14 @@ class RepairedSurface(NamedTuple):
     limit: float           # rims up to this long (mesh units) were closed; 0 if none
 
 
-def piece_areas(pos: np.ndarray, face: np.ndarray):
+def piece_areas(pos: np.ndarray, face: np.ndarray, manifold: bool = False):
     """``(piece [F], area [P])``: the connected piece of each face of ``face [F, 3]``
-    (:func:`~torch_acs.geometry.canonical.face_components`) and each piece's area."""
+    (:func:`~torch_acs.geometry.canonical.face_components`, with ``manifold``) and
+    each piece's area."""
     from .canonical import face_components
     from .mesh import face_areas
 
-    piece = face_components(face, len(pos))
+    piece = face_components(face, len(pos), manifold=manifold)
     return piece, np.bincount(piece, weights=face_areas(pos, face))
 
 
@@ -320,16 +321,14 @@ def fins(pos: np.ndarray, face: np.ndarray, min_area: float) -> np.ndarray:
     they hung on have two faces again, as the remesher and the boundary
     following of :func:`fill_holes` need; a large sheet on a non-manifold edge
     (two bodies glued along an edge) is not a fin and stays."""
-    from .canonical import face_components
-    from .mesh import face_areas, mesh_edges
+    from .mesh import mesh_edges
 
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
     _, face_edge, count = mesh_edges(face, len(pos))
     on_fin_edge = (count[face_edge] > 2).any(axis=1)
     if not on_fin_edge.any():
         return np.zeros(len(face), dtype=bool)
-    piece = face_components(face, len(pos), manifold=True)
-    area = np.bincount(piece, weights=face_areas(pos, face))
+    piece, area = piece_areas(pos, face, manifold=True)
     hangs = np.zeros(len(area), dtype=bool)
     hangs[piece[on_fin_edge]] = True
     return (hangs & (area < min_area * area.max()))[piece]
