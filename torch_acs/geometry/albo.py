@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.blas import daxpy, ddot
 
 from .curvature import DIRECTIONS, direction_confidence, principal_directions
 from .mesh import (SYM3_LOWER, cross3, directed_pattern, dot3, face_normals, norm3, pattern_csr,
@@ -201,6 +202,19 @@ def _lanczos_workspace(n: int) -> np.ndarray:
     return np.empty((size, n))
 
 
+def _lanczos_step(matrix, q: np.ndarray, previous, b: float):
+    """One step of the three-term recurrence from the unit vector ``q``:
+    ``(alpha, w, beta)`` with ``alpha = q^T A q``, ``w = A q - alpha q - b
+    previous`` (no ``previous`` term for ``None``, the first step) and
+    ``beta = |w|``; ``w`` is a new array (``q`` and ``previous`` are not written)."""
+    w = np.asarray(matrix @ q, dtype=np.float64)
+    a = float(ddot(w, q))
+    w = daxpy(q, w, a=-a)  # in place on w (w -= a q)
+    if previous is not None:
+        w = daxpy(previous, w, a=-b)
+    return a, w, float(np.sqrt(ddot(w, w)))
+
+
 def _lanczos(matrix, v0: np.ndarray, tol: float, maxiter: int = LANCZOS_MAXITER,
              basis: np.ndarray | None = None):
     """Largest eigenpair of a symmetric matrix by plain Lanczos: ``(theta, x, converged)``.
@@ -217,8 +231,6 @@ def _lanczos(matrix, v0: np.ndarray, tol: float, maxiter: int = LANCZOS_MAXITER,
     from :func:`_lanczos_workspace` (reusing it spares the page faults of a
     fresh allocation on large meshes).
     """
-    from scipy.linalg.blas import daxpy, ddot
-
     n = matrix.shape[0]
     if basis is None or basis.shape[1] != n:
         basis = _lanczos_workspace(n)
@@ -230,14 +242,8 @@ def _lanczos(matrix, v0: np.ndarray, tol: float, maxiter: int = LANCZOS_MAXITER,
         alpha, beta = np.empty(size), np.empty(size)
         b, next_check, last_res = 0.0, min(8, size - 1), None
         for j in range(size):
-            q = basis[j]
-            w = np.asarray(matrix @ q, dtype=np.float64)
+            a, w, b = _lanczos_step(matrix, basis[j], basis[j - 1] if j else None, b)
             products += 1
-            a = float(ddot(w, q))
-            w = daxpy(q, w, a=-a)  # in place: w -= a q
-            if j:
-                w = daxpy(basis[j - 1], w, a=-b)
-            b = float(np.sqrt(ddot(w, w)))
             alpha[j], beta[j] = a, b
             last = j == size - 1 or products >= maxiter or not b > tol * abs(a)
             if last or j >= next_check:
@@ -363,21 +369,14 @@ def lanczos_upper_bound(matrix, eps: float, v0: np.ndarray,
     that becomes invariant ends the iteration early (its Ritz values are
     then eigenvalues).
     """
-    from scipy.linalg.blas import daxpy, ddot
-
     n = matrix.shape[0]
     steps = min(lanczos_bound_steps(n, eps, failure), n)
     q = v0 / np.linalg.norm(v0)
-    previous = np.zeros(n)
+    previous = None
     alpha, beta = np.empty(steps), np.empty(steps)
     b, done = 0.0, 0
     for j in range(steps):
-        w = np.asarray(matrix @ q, dtype=np.float64)
-        a = float(ddot(w, q))
-        w = daxpy(q, w, a=-a)
-        if j:
-            w = daxpy(previous, w, a=-b)
-        b = float(np.sqrt(ddot(w, w)))
+        a, w, b = _lanczos_step(matrix, q, previous, b)
         alpha[j], beta[j], done = a, b, j + 1
         if not b > 1e-12 * max(abs(a), 1e-300):
             break
