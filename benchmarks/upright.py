@@ -7,11 +7,13 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
 centroid by each turn of ``--turns``: ``as-given``, ``yaw90`` / ``yaw180`` /
 ``yaw270`` (about +y), ``z-up`` (its +y becomes +z, as many scanners write
 bodies), ``upside-down``, ``x-up``, ``tilt30`` (30 degrees about x). For each:
-the map of ``predict(mesh)``, its torso-fit residual
-(:func:`torch_acs.pretrained.model.torso_fit`) and whether ``predict`` warned
-(residual over :data:`~torch_acs.pretrained.model.UPRIGHT_RESIDUAL`); for the
+the map of ``predict(mesh)``, its torso-fit residual and the angle of the fitted
+rotation (:func:`torch_acs.pretrained.model.torso_fit`) and whether ``predict``
+warned (residual over :data:`~torch_acs.pretrained.model.UPRIGHT_RESIDUAL`, or
+a turn over :data:`~torch_acs.pretrained.model.TURNED_DEGREES`); for the
 turns of ``--upright-turns`` also the map of ``predict(mesh, orient="upright")``
-(25 network passes). Princeton protocol on the template (errors over sqrt(area)),
+(25 network passes), and for those of ``--oriented-turns`` that of
+``predict(mesh, orient=True)`` (5 passes, turns about +y only). Princeton protocol on the template (errors over sqrt(area)),
 labels carried by closest point; ``per_shape`` holds every map's figures.
 """
 from __future__ import annotations
@@ -57,6 +59,7 @@ def main(argv=None):
     p.add_argument("--turns", nargs="+", choices=TURNS, default=list(TURNS))
     p.add_argument("--upright-turns", nargs="*", choices=TURNS,
                    default=["as-given", "yaw180", "z-up", "upside-down", "tilt30"])
+    p.add_argument("--oriented-turns", nargs="*", choices=TURNS, default=[])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=None, help="JSON report")
@@ -66,7 +69,8 @@ def main(argv=None):
     from torch_acs.datasets.faust import load_faust_mesh
     from torch_acs.metrics import GeodesicDistances, princeton_scores
     from torch_acs.pretrained import faust_correspondence
-    from torch_acs.pretrained.model import (UPRIGHT_RESIDUAL, torso_fit, torso_mask,
+    from torch_acs.pretrained.model import (TURNED_DEGREES, UPRIGHT_RESIDUAL,
+                                            rotation_degrees, torso_fit, torso_mask,
                                             turned_about_centroid)
 
     model = faust_correspondence()
@@ -91,11 +95,16 @@ def main(argv=None):
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 pred = model.predict(shape)
-            warned = any("torso fits" in str(w.message) for w in caught)
-            residual = (torso_fit(shape.pos, template.pos, pred, mask)[0]
-                        if int(mask[pred].sum()) >= 10 else float("inf"))
+            warned = [w for w in caught if "reference's torso" in str(w.message)]
+            residual, degrees = float("inf"), None
+            if int(mask[pred].sum()) >= 10:
+                residual, rotation = torso_fit(shape.pos, template.pos, pred, mask)
+                degrees = rotation_degrees(rotation)
             cell = {"mean_error": score(f"{turn} plain", pred, labels),
-                    "torso_residual": residual, "warned": warned}
+                    "torso_residual": residual, "torso_turn_degrees": degrees,
+                    "warned": bool(warned),
+                    "warned_as": ("turned" if warned and "turned by" in str(warned[0].message)
+                                  else "residual" if warned else None)}
             if turn in args.upright_turns:
                 t0 = time.perf_counter()
                 with warnings.catch_warnings():
@@ -103,24 +112,36 @@ def main(argv=None):
                     up = model.predict(shape, orient="upright")
                 seconds.append(time.perf_counter() - t0)
                 cell["upright_mean_error"] = score(f"{turn} upright", up, labels)
+            if turn in args.oriented_turns:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    facing = model.predict(shape, orient=True)
+                cell["oriented_mean_error"] = score(f"{turn} oriented", facing, labels)
             row[turn] = cell
             print(f"{row['name']} {turn}: plain {cell['mean_error']:.4f} (residual "
-                  f"{residual:.3f}, warned {warned})"
-                  + (f", upright {cell['upright_mean_error']:.4f}" if "upright_mean_error"
-                     in cell else ""), flush=True)
+                  f"{residual:.3f}, turn {degrees or 0:.0f} deg, warned {cell['warned_as']})"
+                  + "".join(f", {how} {cell[how + '_mean_error']:.4f}"
+                            for how in ("upright", "oriented") if how + "_mean_error" in cell),
+                  flush=True)
         per_shape.append(row)
     rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
             for key, (preds, targets) in collected.items()}
     warned = {turn: int(sum(r[turn]["warned"] for r in per_shape)) for turn in args.turns}
+    warned_as_turned = {turn: int(sum(r[turn]["warned_as"] == "turned" for r in per_shape))
+                        for turn in args.turns}
     for key, r in rows.items():
         print(f"{key:>20}: mean {r['mean_error']:.4f}, acc@0.05 {100 * r['acc_0.05']:.2f} %")
-    print("warned (of", len(per_shape), "shapes):", warned)
+    print("warned (of", len(per_shape), "shapes):", warned, "of which as turned:",
+          warned_as_turned)
     result = {"command": script_command(argv, "upright"), "shapes": args.shapes,
               "vertices": args.vertices, "turns": args.turns,
-              "upright_turns": args.upright_turns, "seed": args.seed, "threads": args.threads,
-              "upright_residual": UPRIGHT_RESIDUAL, "model": repr(model),
+              "upright_turns": args.upright_turns, "oriented_turns": args.oriented_turns,
+              "seed": args.seed, "threads": args.threads,
+              "upright_residual": UPRIGHT_RESIDUAL, "turned_degrees": TURNED_DEGREES,
+              "model": repr(model),
               "seconds_per_upright_map_median": float(np.median(seconds)) if seconds else None,
-              "rows": rows, "warned": warned, "per_shape": per_shape}
+              "rows": rows, "warned": warned, "warned_as_turned": warned_as_turned,
+              "per_shape": per_shape}
     if args.out:
         write_json(args.out, result)
         print(f"wrote {args.out}")

@@ -125,6 +125,40 @@ def test_orient_undoes_a_turn_about_the_vertical_axis(model, unseen, geodesic):
     assert abs(math.remainder(back + math.pi, 2 * math.pi)) < math.radians(25), back
 
 
+def test_a_quarter_turn_is_warned_about_and_orient_turns_it_back(model, unseen, geodesic):
+    """The unseen mesh turned by 270 degrees about +y: the network maps it half right,
+    so well that the torso residual stays under UPRIGHT_RESIDUAL (README, "Up axis"),
+    but the torso fits only turned by most of the quarter turn: predict warns that the
+    body faces another way, and without the warning for the mesh as it was; orient=True
+    maps it about as well as the mesh as it was."""
+    import math
+    import warnings
+
+    from torch_acs.pretrained.model import TURNED_DEGREES, rotate_about_y
+
+    def predict_noting_turns(mesh, **options):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            pred = model.predict(mesh, **options)
+        return pred, [str(w.message) for w in caught if "turned by" in str(w.message)]
+
+    mesh, truth = unseen
+    alone, notes = predict_noting_turns(mesh)
+    assert notes == []
+    turned = Data(pos=rotate_about_y(mesh.pos, math.radians(270)), face=mesh.face)
+    plain, notes = predict_noting_turns(turned)
+    assert len(notes) == 1 and "orient=True" in notes[0], notes
+    degrees = float(notes[0].split("turned by ")[1].split(" degrees")[0])
+    assert TURNED_DEGREES < degrees <= 90.0, degrees
+    facing, notes = predict_noting_turns(turned, orient=True)
+    assert notes == []
+    errors = {name: princeton_curve(pred, truth, geodesic)["mean_error"]
+              for name, pred in (("as given", alone), ("turned", plain), ("oriented", facing))}
+    print("quarter turn:", errors)
+    assert errors["turned"] > 3 * errors["as given"], errors
+    assert errors["oriented"] < errors["as given"] + 0.005, errors
+
+
 def _split_at_seam(pos, face):
     """The surface cut along a thin slab across x (as exporters split it at texture
     seams): the slab's vertices get copies, used by the faces on one side.

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from torch_acs.pretrained.model import (UP_TURNS, rotate_about_y, torso_fit, torso_mask,
+from torch_acs.pretrained.model import (TURNED_DEGREES, UP_TURNS, rotate_about_y,
+                                        rotation_degrees, torso_fit, torso_mask,
                                         turned_about_centroid)
 
 
@@ -25,6 +26,24 @@ def _rotation(seed):
     q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
     return torch.from_numpy(q * np.linalg.det(q))  # proper
+
+
+def _axis_angle(axis, degrees):
+    """Rodrigues' rotation by ``degrees`` about ``axis`` (any length)."""
+    k = torch.as_tensor(axis, dtype=torch.float64)
+    k = k / k.norm()
+    K = torch.tensor([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]],
+                     dtype=torch.float64)
+    a = math.radians(degrees)
+    return torch.eye(3, dtype=torch.float64) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+
+
+@pytest.mark.parametrize("degrees", [0.0, 1e-3, 30.0, 90.0, 135.0, 179.9, 180.0])
+def test_rotation_degrees_is_the_angle_about_the_axis(degrees):
+    for axis in ([0.0, 1.0, 0.0], [1.0, -2.0, 0.5]):
+        R = _axis_angle(axis, degrees)
+        assert rotation_degrees(R) == pytest.approx(degrees, abs=1e-5)
+        assert rotation_degrees(R.T) == pytest.approx(degrees, abs=1e-5)  # the inverse
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -111,9 +130,17 @@ def test_the_upright_warning(reference):
     ref, _ = reference
     stub = _Stub(Data(pos=ref))
     identity = torch.arange(len(ref))
-    assert _check(stub, 2.0 * ref @ _rotation(4).T, identity) == []  # a good map: silent
+    # a good map of a scaled copy, turned by less than TURNED_DEGREES: silent
+    small = _axis_angle([0.3, 1.0, -0.2], 0.8 * TURNED_DEGREES)
+    assert _check(stub, 2.0 * ref @ small.T, identity) == []
     scrambled = torch.randperm(len(ref), generator=torch.Generator().manual_seed(2))
     messages = _check(stub, ref, scrambled)
-    assert len(messages) == 1 and "orient='upright'" in messages[0]
+    assert len(messages) == 1 and "badly" in messages[0] and "orient='upright'" in messages[0]
+    # a good map of a copy that faces another way: the torso fits, but turned
+    for degrees in (1.2 * TURNED_DEGREES, 90.0, 270.0):
+        messages = _check(stub, rotate_about_y(ref, math.radians(degrees)), identity)
+        turn = min(degrees, 360.0 - degrees)
+        assert len(messages) == 1 and f"turned by {turn:.0f} degrees" in messages[0]
+        assert "orient=True" in messages[0]
     assert _check(_Stub(), ref, scrambled) == []  # no reference to compare with
     assert _check(_Stub(Data(pos=1000 * ref)), ref, scrambled) == []  # not the FAUST frame

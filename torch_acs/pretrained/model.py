@@ -105,6 +105,15 @@ UP_TURNS = {
 }
 
 
+def rotation_degrees(rotation: Tensor) -> float:
+    r"""The angle (degrees, in [0, 180]) of the rotation ``[3, 3]`` about its axis:
+    :math:`\arccos((\operatorname{tr} R - 1) / 2)`."""
+    import math
+
+    cos = (float(torch.as_tensor(rotation, dtype=torch.float64).trace()) - 1.0) / 2.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
 def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
     """``pos [N, 3]`` rotated by ``rotation [3, 3]`` (``R @ p``) about its centroid,
     in float64, returned in ``pos``'s dtype."""
@@ -118,6 +127,13 @@ def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
 #: less, the same shapes +z up, upside down or +x up at 0.75 or more (README,
 #: "Up axis").
 UPRIGHT_RESIDUAL = 0.6
+#: ``predict`` also warns when the torso fits only with the mesh turned by more
+#: than this many degrees (the angle of :func:`torso_fit`'s rotation): the 18
+#: FAUST test shapes as given that face like the template fitted with turns of
+#: 1-11 degrees, the same shapes turned by 270 degrees about +y (whose residual
+#: mostly stays under :data:`UPRIGHT_RESIDUAL`) with 63-89 (README, "Up axis").
+#: FAUST's sideways pose 8 (118 and 123 degrees as given) is flagged too.
+TURNED_DEGREES = 45.0
 #: A reference with fewer vertices in :func:`torso_mask` is not in the FAUST
 #: frame (metres, +y up; the template has 993), and the check is skipped.
 MIN_TORSO = 100
@@ -628,8 +644,9 @@ class CorrespondenceModel(torch.nn.Module):
         network runs on the mesh turned by that rotation and the fitted one
         (:meth:`_upright`): 25 passes. For meshes whose up axis is unknown
         (+z up from many scanners, upside down). Without it, a map whose torso
-        fits worse than :data:`UPRIGHT_RESIDUAL` is warned about (such a mesh
-        is not +y up, or faces another way; the check needs the reference).
+        fits worse than :data:`UPRIGHT_RESIDUAL`, or fits only turned by more
+        than :data:`TURNED_DEGREES`, is warned about (such a mesh is not +y up,
+        or faces another way; the check needs the reference).
 
         ``refine="zoomout"`` refines the network's map by ZoomOut
         (:func:`torch_acs.refine.zoomout`, unit-area Laplace–Beltrami bases,
@@ -786,8 +803,11 @@ class CorrespondenceModel(torch.nn.Module):
         """A :class:`~torch_acs.geometry.MeshWarning` when the torso of the map
         ``pred`` of ``shape`` fits the reference's worse than
         :data:`UPRIGHT_RESIDUAL` (:func:`torso_fit`): a body that is not +y up
-        or faces another way than the training shapes is mapped at about chance.
-        Skipped when the reference cannot be read (the default one is the FAUST
+        or faces another way than the training shapes is mapped at about chance;
+        or, fitting well enough, only with ``shape`` turned by more than
+        :data:`TURNED_DEGREES`: the body faces another way than the reference,
+        and the network, trained on bodies that mostly face like it, maps it
+        worse (often with a residual under the first limit). Skipped when the reference cannot be read (the default one is the FAUST
         template of ``$TORCH_ACS_FAUST``) or is not in the FAUST frame (fewer
         than :data:`MIN_TORSO` vertices in :func:`torso_mask`)."""
         import warnings
@@ -802,9 +822,10 @@ class CorrespondenceModel(torch.nn.Module):
         if int(mask.sum()) < MIN_TORSO:
             return
         if int(mask[pred].sum()) < 10:
-            residual = float("inf")
+            residual, turn = float("inf"), 0.0
         else:
-            residual = torso_fit(shape.pos.detach().cpu(), ref.pos, pred, mask)[0]
+            residual, rotation = torso_fit(shape.pos.detach().cpu(), ref.pos, pred, mask)
+            turn = rotation_degrees(rotation)
         if residual > UPRIGHT_RESIDUAL:
             warnings.warn(
                 f"the map's torso fits the reference's torso badly (residual "
@@ -812,6 +833,14 @@ class CorrespondenceModel(torch.nn.Module):
                 f"+y up, or faces another way than the training shapes, and is then mapped "
                 f"at about chance level; predict(mesh, orient='upright') searches 24 "
                 f"rotations, orient=True turns about +y only", MeshWarning, stacklevel=3)
+        elif turn > TURNED_DEGREES:
+            warnings.warn(
+                f"the map's torso fits the reference's torso only with the mesh turned by "
+                f"{turn:.0f} degrees (> {TURNED_DEGREES:g}, torso_fit): the body faces another "
+                f"way than the reference, and the network maps such bodies worse; if the "
+                f"mesh was turned (rather than the body posed so), predict(mesh, orient=True) "
+                f"turns it about +y to face the reference first, orient='upright' also finds "
+                f"the up axis", MeshWarning, stacklevel=3)
 
     def _reference(self, reference: Optional[MeshLike]):
         """``(key, Data)`` of the reference mesh; the default FAUST template is read
