@@ -326,7 +326,7 @@ def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
     unoccluded faces): slits at grazing angles, some touching at vertices.  By
     default they are unpinched and zipped shut (ear clipping) and the map is
     about the closed shape's; fans from each slit's centre span the slits'
-    length and cost several times more."""
+    length and cost more."""
     from benchmarks.scan_defects import face_subset
     from torch_acs.geometry.holes import boundary_loops, unpinched
     from torch_acs.geometry.scans import scanned_faces, view_directions
@@ -349,9 +349,10 @@ def test_scans_from_a_few_views_are_closed_like_holes(model, unseen, geodesic):
         fans = scored(model.predict(scan), truth[kept], geodesic, "4 views, fans")[0]
     finally:
         model.hole_filling = default
-    # measured here (2026-12-22): closed 0.0181, zipped 0.0213, fans 0.0390
+    # measured here: the shipped K = 16 network (2026-12-23) zipped 0.0104, fans 0.0131;
+    # the earlier K = 8 one (2026-12-22) closed 0.0181, zipped 0.0213, fans 0.0390
     assert zipped["mean_error"] < closed["mean_error"] + 0.006, zipped["mean_error"]
-    assert fans["mean_error"] > zipped["mean_error"] + 0.01, fans["mean_error"]
+    assert fans["mean_error"] > zipped["mean_error"] + 0.002, fans["mean_error"]
 
 
 def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):

@@ -656,7 +656,10 @@ class CorrespondenceModel(torch.nn.Module):
         also undoes parts that the network or ZoomOut mirrored left for right
         (swapped legs of sideways poses, a whole mirror image), through the
         reference's left–right symmetry (:func:`torch_acs.refine.reflective_symmetry`,
-        computed once per reference); the best choice for FAUST-like bodies.
+        computed once per reference); the better of the two for bodies. Both are
+        bounded by their 80-function basis (about 0.019 mean error on FAUST_r):
+        they improve maps worse than that and make better ones worse (the
+        shipped network's FAUST_r maps: 0.0152 alone, 0.0188 refined; README).
         Both need the
         reference mesh, ``reference`` (a ``Data`` or a mesh file; default: the
         FAUST template ``tr_reg_000`` read from ``$TORCH_ACS_FAUST``, which
