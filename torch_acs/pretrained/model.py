@@ -125,14 +125,15 @@ def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
 #: ``predict`` warns when the torso of its map fits the reference's worse than
 #: this (:func:`torso_fit`): the FAUST test shapes as given fitted at 0.57 or
 #: less, the same shapes +z up, upside down or +x up at 0.75 or more (README,
-#: "Up axis").
+#: "Up axis"; the earlier K = 8 shipped weights).
 UPRIGHT_RESIDUAL = 0.6
 #: ``predict`` also warns when the torso fits only with the mesh turned by more
-#: than this many degrees (the angle of :func:`torso_fit`'s rotation): the 18
-#: FAUST test shapes as given that face like the template fitted with turns of
-#: 1-11 degrees, the same shapes turned by 270 degrees about +y (whose residual
-#: mostly stays under :data:`UPRIGHT_RESIDUAL`) with 63-89 (README, "Up axis").
-#: FAUST's sideways pose 8 (118 and 123 degrees as given) is flagged too.
+#: than this many degrees (the angle of :func:`torso_fit`'s rotation). Measured
+#: with the earlier (K = 8) shipped weights: the 18 FAUST test shapes as given
+#: that face like the template fitted with turns of 1-11 degrees, the same
+#: shapes turned by 270 degrees about +y (whose residual mostly stays under
+#: :data:`UPRIGHT_RESIDUAL`) with 63-89 (README, "Up axis"); FAUST's sideways
+#: pose 8 (118 and 123 degrees as given) is flagged too.
 TURNED_DEGREES = 45.0
 #: A reference with fewer vertices in :func:`torso_mask` is not in the FAUST
 #: frame (metres, +y up; the template has 993), and the check is skipped.
@@ -810,9 +811,10 @@ class CorrespondenceModel(torch.nn.Module):
         or, fitting well enough, only with ``shape`` turned by more than
         :data:`TURNED_DEGREES`: the body faces another way than the reference,
         and the network, trained on bodies that mostly face like it, maps it
-        worse (often with a residual under the first limit). Skipped when the reference cannot be read (the default one is the FAUST
-        template of ``$TORCH_ACS_FAUST``) or is not in the FAUST frame (fewer
-        than :data:`MIN_TORSO` vertices in :func:`torso_mask`)."""
+        worse (often with a residual under the first limit). Skipped when the
+        reference cannot be read (the default one is the FAUST template of
+        ``$TORCH_ACS_FAUST``) or is not in the FAUST frame (fewer than
+        :data:`MIN_TORSO` vertices in :func:`torso_mask`)."""
         import warnings
 
         from torch_acs.geometry import MeshWarning
