@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 from benchmarks.shipped import add_shipped_arguments, load_shipped
 from torch_acs.metrics import princeton_scores, tear_fraction
 
@@ -113,7 +113,5 @@ def main(argv=None):
               "shapes": [str(getattr(s, "name", "?")) for s in shapes],
               "threads": args.threads, "refine": args.refine, "model": repr(model), "rows": rows,
               "per_shape": per_shape}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import torch
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 from benchmarks.shipped import add_shipped_arguments, load_shipped
 
 
@@ -67,9 +67,7 @@ def main(argv=None):
               "orient": args.orient, "shapes": [r["name"] for r in per_shape],
               "threads": args.threads, "model": repr(model), "rows": rows,
               "per_shape": per_shape}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result
 
 

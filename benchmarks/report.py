@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 import sys
-from typing import Optional, Sequence
+from pathlib import Path
+from typing import Any, Optional, Sequence, Union
 
 from torch_acs.utils.files import write_json
 
-__all__ = ["write_json", "script_command"]
+__all__ = ["write_json", "save_result", "script_command"]
+
+
+def save_result(path: Optional[Union[str, Path]], result: Any) -> None:
+    """``result`` written as JSON to ``path`` and the path printed; nothing when
+    ``path`` is empty (a benchmark run without ``--out``)."""
+    if path:
+        write_json(path, result)
+        print(f"wrote {path}")
 
 
 def script_command(argv: Optional[Sequence[str]] = None, name: Optional[str] = None) -> str:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 from torch_acs.metrics import princeton_scores
 
 
@@ -107,7 +107,5 @@ def main(argv=None):
             f"{100 * rows[key][m]['acc_0.05']:.2f} %" for m in methods))
     result = {"command": script_command(argv, "resolution"), "shapes": shapes,
               "threads": args.threads, "model": repr(model), "rows": rows}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result

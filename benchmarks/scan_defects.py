@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 
 
 def spaced_vertices(pos: np.ndarray, count: int, spacing: float, seed: int) -> np.ndarray:
@@ -252,9 +252,7 @@ def main(argv=None):
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,
               "per_shape": per_shape}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result
 
 

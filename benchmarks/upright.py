@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 
 TURNS = ("as-given", "yaw90", "yaw180", "yaw270", "z-up", "upside-down", "x-up", "tilt30")
 
@@ -142,9 +142,7 @@ def main(argv=None):
               "seconds_per_upright_map_median": float(np.median(seconds)) if seconds else None,
               "rows": rows, "warned": warned, "warned_as_turned": warned_as_turned,
               "per_shape": per_shape}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result
 
 

@@ -145,3 +145,20 @@ def test_script_command_names_the_subcommand_and_its_options(monkeypatch):
             == "python -m benchmarks speed layer --reps 5")
     # no argv: this process's command line
     assert script_command() == "python -m benchmarks speed shot"
+
+
+def test_save_result_writes_json_only_when_a_path_is_given(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from benchmarks.report import save_result
+
+    save_result(None, {"a": 1})
+    save_result("", {"a": 1})
+    assert capsys.readouterr().out == "" and not list(tmp_path.iterdir())
+    out = tmp_path / "sub" / "r.json"
+    out.parent.mkdir()
+    save_result(out, {"mean_error": np.float32(0.5), "n": np.arange(2)})
+    assert json.loads(out.read_text()) == {"mean_error": 0.5, "n": [0, 1]}
+    assert capsys.readouterr().out == f"wrote {out}\n"
