@@ -32,7 +32,7 @@ from unittest import mock
 
 import numpy as np
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 from benchmarks.speed import albo as albo_bench
 from benchmarks.timing import cpu_model
 from torch_acs.geometry import albo as albo_module
@@ -133,7 +133,5 @@ def main(argv=None):
                 print(f"{key:11s} N={len(pos):7d}  {cells}", flush=True)
     result = {"command": script_command(argv, "speed lambda_bound"),
               "machine": {"cpu_model": cpu_model()}, "blas_threads": 1, "rows": rows}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result

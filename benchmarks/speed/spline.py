@@ -28,7 +28,7 @@ import statistics
 
 import torch
 
-from benchmarks.report import script_command, write_json
+from benchmarks.report import save_result, script_command
 from benchmarks.speed.layer import FAUST_DEFAULT
 from benchmarks.timing import cpu_model, rotated, timed
 
@@ -120,7 +120,5 @@ def main(argv=None):
               "python": platform.python_version(), "cpu": cpu_model(),
               "load_average_before": load_before, "load_average_after": load_after,
               "agreement": agreement, "samples_s": samples, "median_s": med, "ratios": ratios}
-    if args.out:
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
+    save_result(args.out, result)
     return result
