@@ -125,15 +125,22 @@ def turned_about_centroid(pos: Tensor, rotation) -> Tensor:
 #: ``predict`` warns when the torso of its map fits the reference's worse than
 #: this (:func:`torso_fit`): the FAUST test shapes as given fitted at 0.57 or
 #: less, the same shapes +z up, upside down or +x up at 0.75 or more (README,
-#: "Up axis"; the earlier K = 8 shipped weights).
+#: "Up axis"; the earlier K = 8 shipped weights). With the shipped deeper weights
+#: every map with mean error <= 0.02 fits at 0.35 or less, +z up at 0.70 or more.
 UPRIGHT_RESIDUAL = 0.6
 #: ``predict`` also warns when the torso fits only with the mesh turned by more
-#: than this many degrees (the angle of :func:`torso_fit`'s rotation). Measured
-#: with the earlier (K = 8) shipped weights: the 18 FAUST test shapes as given
-#: that face like the template fitted with turns of 1-11 degrees, the same
-#: shapes turned by 270 degrees about +y (whose residual mostly stays under
-#: :data:`UPRIGHT_RESIDUAL`) with 63-89 (README, "Up axis"); FAUST's sideways
-#: pose 8 (118 and 123 degrees as given) is flagged too.
+#: than this many degrees (the angle of :func:`torso_fit`'s rotation). With the
+#: shipped deeper weights (results/remesh/upright_all_test.json, 120 maps: the
+#: 20 FAUST test shapes as given, turned by 90/180/270 degrees about +y, +z up,
+#: upside down) the 18 shapes as given that face like the template fit with
+#: turns of 2-11 degrees, those 18 turned by 270 degrees with 80-90; FAUST's sideways
+#: pose 8 (088, 098) fits at 131-137 degrees as given and is flagged although
+#: mapped well (0.018, 0.012): its body does face away. No pair of limits on
+#: these maps separates the good ones (mean error <= 0.02) from the bad (>= 0.05)
+#: without flagging those two: the best pair (0.35, 42 degrees) flags the same
+#: five good maps as (0.6, 45) (the other three are turned meshes, rightly named)
+#: and also catches 088 turned by 180 degrees (fitted at 43 degrees, error
+#: 0.095), a change decided by one map and not made.
 TURNED_DEGREES = 45.0
 #: A reference with fewer vertices in :func:`torso_mask` is not in the FAUST
 #: frame (metres, +y up; the template has 993), and the check is skipped.
