@@ -59,8 +59,10 @@ setup(
     ],
     keywords=["pytorch", "pytorch-geometric", "graph neural networks", "geometric deep learning",
               "shape correspondence", "mesh", "chebyshev", "anisotropic laplacian"],
-    packages=find_packages(include=["torch_acs", "torch_acs.*"]),
-    package_data={"torch_acs.pretrained": ["weights/*.pt"]},
+    # weights/ holds data only (no __init__.py); listed as a package of its own so
+    # that setuptools ships it without its "absent from packages" deprecation path
+    packages=find_packages(include=["torch_acs", "torch_acs.*"]) + ["torch_acs.pretrained.weights"],
+    package_data={"torch_acs.pretrained.weights": ["*.pt"]},
     include_package_data=True,
     python_requires=">=3.10",
     # A floor only: the package installs beside any newer torch. 2.4 is the

@@ -87,8 +87,42 @@ def test_long_description_links_are_absolute(dist):
 
 
 def test_pretrained_weights_are_package_data(dist):
-    assert dist.package_data.get("torch_acs.pretrained") == ["weights/*.pt"]
-    assert "torch_acs.pretrained" in dist.packages
+    assert dist.package_data.get("torch_acs.pretrained.weights") == ["*.pt"]
+    assert {"torch_acs.pretrained", "torch_acs.pretrained.weights"} <= set(dist.packages)
+
+
+def test_built_wheel_ships_the_weights_without_packaging_warnings(tmp_path):
+    """A real wheel of the working tree: every committed weight file is inside it
+    (what a non-editable ``pip install`` gets), and setuptools raises no warning
+    about data directories missing from ``packages``."""
+    import zipfile
+
+    pytest.importorskip("setuptools")
+    if subprocess.run([sys.executable, "-m", "pip", "--version"],
+                      capture_output=True).returncode != 0:
+        pytest.skip("pip is not available")
+    src = tmp_path / "src"
+    # copy only what a build reads, so stray build folders of the checkout do not count
+    import shutil
+
+    shutil.copytree(ROOT / "torch_acs", src / "torch_acs",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for name in ("setup.py", "pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy2(ROOT / name, src / name)
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                          "--no-build-isolation", "-w", str(tmp_path / "dist"), str(src)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    log = out.stdout + out.stderr
+    assert "absent from the `packages` configuration" not in log, log
+    wheels = list((tmp_path / "dist").glob("torch_acs-*.whl"))
+    assert len(wheels) == 1, wheels
+    names = set(zipfile.ZipFile(wheels[0]).namelist())
+    weights = sorted((ROOT / "torch_acs" / "pretrained" / "weights").glob("*.pt"))
+    assert weights, "no committed weights found"
+    for path in weights:
+        assert f"torch_acs/pretrained/weights/{path.name}" in names, sorted(names)[:20]
+    assert "torch_acs/pretrained/model.py" in names
 
 
 def test_optional_dependencies_are_not_imported_eagerly():
