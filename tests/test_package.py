@@ -1,7 +1,9 @@
 """Package metadata: installable beside any recent torch, licensed, PyPI-ready."""
 import re
+import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -95,27 +97,23 @@ def test_built_wheel_ships_the_weights_without_packaging_warnings(tmp_path):
     """A real wheel of the working tree: every committed weight file is inside it
     (what a non-editable ``pip install`` gets), and setuptools raises no warning
     about data directories missing from ``packages``."""
-    import zipfile
-
     pytest.importorskip("setuptools")
     if subprocess.run([sys.executable, "-m", "pip", "--version"],
                       capture_output=True).returncode != 0:
         pytest.skip("pip is not available")
-    src = tmp_path / "src"
     # copy only what a build reads, so stray build folders of the checkout do not count
-    import shutil
-
+    src, dist_dir = tmp_path / "src", tmp_path / "dist"
     shutil.copytree(ROOT / "torch_acs", src / "torch_acs",
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     for name in ("setup.py", "pyproject.toml", "README.md", "LICENSE"):
         shutil.copy2(ROOT / name, src / name)
     out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                          "--no-build-isolation", "-w", str(tmp_path / "dist"), str(src)],
+                          "--no-build-isolation", "-w", str(dist_dir), str(src)],
                          capture_output=True, text=True)
-    assert out.returncode == 0, out.stdout + out.stderr
     log = out.stdout + out.stderr
+    assert out.returncode == 0, log
     assert "absent from the `packages` configuration" not in log, log
-    wheels = list((tmp_path / "dist").glob("torch_acs-*.whl"))
+    wheels = list(dist_dir.glob("torch_acs-*.whl"))
     assert len(wheels) == 1, wheels
     names = set(zipfile.ZipFile(wheels[0]).namelist())
     weights = sorted((ROOT / "torch_acs" / "pretrained" / "weights").glob("*.pt"))
