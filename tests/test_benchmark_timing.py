@@ -64,6 +64,30 @@ def test_shot_speed_benchmark_rows(tmp_path):
     assert (tmp_path / "s.json").exists()
 
 
+def test_remesh_cache_benchmark_times_a_miss_and_a_hit(tmp_path, monkeypatch):
+    """``benchmarks speed remesh_cache`` on a small mesh: a cold and a warm time per
+    repetition, and the warm calls never run the remesher."""
+    from benchmarks.speed import remesh_cache
+    from torch_acs.geometry import remesh as rm
+    from torch_acs.geometry.primitives import torus
+
+    pos, face = torus(40, 20)
+    path = tmp_path / "torus.off"
+    write_off(path, pos, face)
+    calls = []
+    real = rm._remesh_without_jitter
+    monkeypatch.setattr(rm, "_remesh_without_jitter",
+                        lambda *a: calls.append(1) or real(*a))
+    res = remesh_cache.main(["--meshes", str(path), str(tmp_path / "missing.off"),
+                             "--vertices", "400", "--reps", "2",
+                             "--out", str(tmp_path / "r.json")])
+    (row,) = res["rows"]
+    assert len(calls) == 2  # one cold call per repetition
+    assert row["vertices"] == len(pos) and abs(row["remesh_vertices"] / 400 - 1) < 0.2
+    assert len(row["cold_s_all"]) == len(row["warm_s_all"]) == 2
+    assert (tmp_path / "r.json").exists()
+
+
 def test_albo_thread_children_get_every_option_but_threads_and_out(monkeypatch):
     """``benchmarks speed albo --threads ...`` re-runs itself once per setting: the
     child options, rebuilt from the parsed arguments, parse back to the same values."""

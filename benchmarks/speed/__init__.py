@@ -7,7 +7,8 @@
 * ``robustness`` -- ALBO pre-processing of large and damaged meshes;
 * ``spline`` -- SplineConv: the plain-torch layer against torch-spline-conv's kernels;
 * ``shot`` -- SHOT descriptors per mesh, against the 0.5 s target;
-* ``lambda_bound`` -- the exact ``lambda*`` iteration against a residual bound.
+* ``lambda_bound`` -- the exact ``lambda*`` iteration against a residual bound;
+* ``remesh_cache`` -- a run's remesh with an empty remesh cache against a hit.
 
 Every competitor is timed in the same process and run; medians (machines here are noisy).
 """
@@ -18,7 +19,7 @@ import sys
 from typing import Optional, Sequence
 
 BENCHMARKS = ("layer", "epoch", "albo", "hparams", "robustness", "spline", "shot",
-              "lambda_bound")
+              "lambda_bound", "remesh_cache")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -16,21 +16,10 @@ import argparse
 import os
 import statistics
 import time
-from pathlib import Path
 
 from benchmarks.report import script_command, write_json
+from benchmarks.speed.meshes import read_meshes
 from benchmarks.timing import cpu_model, rotated
-
-def default_meshes():
-    """FAUST tr_reg_000 and 080, FAUST_r tr_reg_080, SCAPE mesh000, where the datasets'
-    own default locations put them (:func:`torch_acs.datasets.default_faust_root` etc.)."""
-    from torch_acs.datasets import (default_faust_remeshed_root, default_faust_root,
-                                    default_scape_root)
-
-    faust = default_faust_root() / "training" / "registrations"
-    return [str(faust / "tr_reg_000.ply"), str(faust / "tr_reg_080.ply"),
-            str(default_faust_remeshed_root() / "vtx_5k" / "tr_reg_080.off"),
-            str(default_scape_root() / "meshes" / "mesh000.off")]
 
 
 def main(argv=None):
@@ -44,15 +33,9 @@ def main(argv=None):
     import numpy as np
 
     from torch_acs.geometry.shot import default_shot_radius, shot_neighbor_pairs
-    from torch_acs.io import read_mesh
     from torch_acs.transforms import SHOTTransform
 
-    meshes = {}
-    for path in args.meshes or default_meshes():
-        if not Path(path).exists():
-            print(f"skipped (not found): {path}")
-            continue
-        meshes[Path(path).parent.name + "/" + Path(path).name] = read_mesh(path)
+    meshes = read_meshes(args.meshes)
     transform = SHOTTransform()
     for data in meshes.values():  # warm-up (imports, first allocations)
         transform(data.clone())

@@ -34,7 +34,8 @@ from torch_geometric.transforms import BaseTransform, Compose
 from .config import INPUTS, RunConfig, input_tokens
 
 __all__ = ["ExperimentData", "DatasetSpec", "DATASETS", "register_dataset", "get_dataset",
-           "load_data", "with_input", "pre_transform_for", "spectral_features", "input_channels",
+           "load_data", "with_input", "pre_transform_for", "remesh_cache_dir", "spectral_features",
+           "input_channels",
            "KeepOriginalLabels"]
 
 Loader = Callable[[RunConfig, str, Callable, Optional[str]], Tuple[List[Data], Data, Dict[str, Any]]]
@@ -102,14 +103,16 @@ SCAN_SEED_OFFSET = 10 ** 6
 
 
 def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0,
-                      scan_views: int = 0) -> Callable:
+                      scan_views: int = 0, remesh_cache: Optional[Path] = None) -> Callable:
     """The run's pre-transform of one split: ``[scan] -> [remesh] ->
     shared_pre_transform -> [spectral features]``.  Training variant ``v >= 1``
     remeshes with a jittered target edge length (seeded by ``(cfg.seed, v)``);
     variant 0 and the test split use the deterministic remesh.  ``scan_views >
     0`` first replaces each shape by a simulated partial scan from that many
     views (:class:`~torch_acs.transforms.scan.SimulatedScan`, seeded by
-    :data:`SCAN_SEED_OFFSET` plus the remesh's seed)."""
+    :data:`SCAN_SEED_OFFSET` plus the remesh's seed).  ``remesh_cache``: the
+    remesher's cache folder (:class:`~torch_acs.transforms.remesh.RemeshTransform`'s
+    ``cache_dir``; :func:`load_data` passes :func:`remesh_cache_dir`)."""
     from torch_acs.transforms import shared_pre_transform
 
     steps: List[Callable] = []
@@ -126,7 +129,8 @@ def pre_transform_for(cfg: RunConfig, split: str = "test", variant: int = 0,
         steps += [KeepOriginalLabels(),
                   RemeshTransform(num_vertices=cfg.remesh, length_jitter=jitter,
                                   seed=(1000 * cfg.seed + variant) if variant else None,
-                                  keep_map=split == "test", on_failure="keep")]
+                                  keep_map=split == "test", on_failure="keep",
+                                  cache_dir=remesh_cache)]
     steps.append(shared_pre_transform(alpha=cfg.alpha, num_angles=cfg.num_angles,
                                       curvature_smoothing=cfg.curvature_smoothing,
                                       directions=cfg.directions))
@@ -210,13 +214,15 @@ def load_data(cfg: RunConfig) -> ExperimentData:
     train: List[Data] = []
     variants = [(v, 0) for v in range(cfg.remesh_variants if cfg.remesh else 1)]
     variants += [(len(variants) + i, views) for i, views in enumerate(cfg.scan_view_counts())]
+    remesh_cache = remesh_cache_dir(cfg) if cfg.remesh else None
     for variant, views in variants:
         shapes, reference, info = train_spec.loader(
-            cfg, "train", pre_transform_for(cfg, "train", variant, views), cfg.root)
+            cfg, "train", pre_transform_for(cfg, "train", variant, views, remesh_cache),
+            cfg.root)
         train += shapes[:cfg.train_limit] if cfg.train_limit else shapes
     test_root = cfg.test_root if cfg.test_dataset else (cfg.test_root or cfg.root)
-    test, test_reference, test_info = test_spec.loader(cfg, "test", pre_transform_for(cfg),
-                                                       test_root)
+    test, test_reference, test_info = test_spec.loader(
+        cfg, "test", pre_transform_for(cfg, remesh_cache=remesh_cache), test_root)
     if test_reference.num_nodes != reference.num_nodes or not torch.allclose(
             test_reference.pos.float(), reference.pos.float(), atol=1e-5):
         raise ValueError(f"the test dataset {test_spec.name!r} has another reference mesh than "
@@ -240,6 +246,17 @@ def load_data(cfg: RunConfig) -> ExperimentData:
 
 def _cache(cfg: RunConfig, sub: str) -> Optional[Path]:
     return Path(cfg.cache).expanduser() / sub if cfg.cache else None
+
+
+def remesh_cache_dir(cfg: RunConfig) -> Optional[Path]:
+    """Where a run caches its remeshes: ``<cfg.cache>/remesh``, else
+    ``<cache root>/remesh`` (:func:`~torch_acs.utils.files.default_cache_root`);
+    None (no cache) where that folder cannot be written. Runs that differ only
+    in model or input features share the remeshes of their meshes."""
+    from torch_acs.utils.files import default_cache_root, is_writable_location
+
+    path = _cache(cfg, "remesh") or default_cache_root() / "remesh"
+    return path if is_writable_location(path) else None
 
 
 def _load_faust(cfg: RunConfig, split: str, pre, root):

@@ -38,14 +38,17 @@ closest-point maps) takes about 2.4 s per FAUST mesh at 4000 vertices.
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple
+import hashlib
+import warnings
+from pathlib import Path
+from typing import Optional, Tuple, Union
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import face_areas, mesh_edges
 
-__all__ = ["RemeshError", "REMESH_TIMEOUT", "isotropic_remesh", "resolution_edge_length", "closest_point_map",
+__all__ = ["RemeshError", "REMESH_TIMEOUT", "REMESH_CACHE_VERSION", "isotropic_remesh", "resolution_edge_length", "closest_point_map",
            "closest_points", "point_triangle_barycentric", "carry_labels",
            "interpolate_values", "edge_lengths"]
 
@@ -106,7 +109,8 @@ def resolution_edge_length(pos: np.ndarray, face: np.ndarray, target_vertices: i
 
 def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
                      iterations: int = 10, seed: Optional[int] = None,
-                     jitter: float = 0.0, fallback: bool = True) -> Tuple[np.ndarray, np.ndarray]:
+                     jitter: float = 0.0, fallback: bool = True,
+                     cache_dir: Optional[Union[str, Path]] = None) -> Tuple[np.ndarray, np.ndarray]:
     """Isotropic remesh of ``(pos [N, 3], face [F, 3])`` to edge length ``target_edge``.
 
     ``gpytoolbox.remesh_botsch`` with projection onto the input surface (see
@@ -135,6 +139,18 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
     repeated faces of the result (the fallback can leave a few) are dropped,
     with the vertices they leave in no face.
 
+    Cache: with ``cache_dir`` set, the remesh before the jitter (the costly,
+    deterministic part: seconds per mesh, minutes when the fallback runs) is
+    stored there as an ``.npz`` file named by a hash of the input arrays,
+    ``target_edge``, ``iterations``, ``fallback``, the gpytoolbox version and
+    :data:`REMESH_CACHE_VERSION`, and read back by any later call with the same
+    values (the jitter is applied afresh). A file that cannot be read, or does not
+    hold a valid mesh, is recomputed and replaced with a
+    :class:`~torch_acs.geometry.validation.MeshWarning`; a folder that cannot be
+    written gives a warning and the uncached result. Failures
+    (:class:`RemeshError`) are not cached. The fallback's warning is given only
+    by the call that computed the remesh.
+
     Returns ``(pos' [N', 3] float64, face' [F', 3] int64)``.
     """
     pos, face = _as_mesh(pos, face)
@@ -143,24 +159,98 @@ def isotropic_remesh(pos: np.ndarray, face: np.ndarray, target_edge: float,
     if int(iterations) != iterations or iterations < 1:
         raise ValueError(f"iterations must be a positive integer (got {iterations})")
     _gpytoolbox()  # a clear ImportError here, not in the child process
-    try:
-        new_pos, new_face = _guarded_botsch(pos, face, float(target_edge), int(iterations))
-    except RemeshError as error:
-        if not fallback:
-            raise
-        new_pos, new_face = _stepwise_botsch(pos, face, float(target_edge), int(iterations),
-                                             error)
-    new_pos, new_face = _without_degenerate_faces(new_pos, new_face)
-    if len(new_face) == 0:
-        raise RemeshError(f"isotropic remeshing of a mesh with {len(pos)} vertices and "
-                          f"{len(face)} faces (target edge {float(target_edge):.4g}) left no "
-                          f"triangle of non-zero area (a mesh of many tiny pieces, e.g. "
-                          f"unwelded triangles, can do this)")
+    path = (None if cache_dir is None
+            else _remesh_cache_path(Path(cache_dir), pos, face, target_edge, iterations,
+                                    fallback))
+    cached = None if path is None else _read_cached_remesh(path)
+    if cached is not None:
+        new_pos, new_face = cached
+    else:
+        new_pos, new_face = _remesh_without_jitter(pos, face, float(target_edge),
+                                                   int(iterations), fallback)
+        if path is not None:
+            _write_cached_remesh(path, new_pos, new_face)
     if jitter > 0:
         rng = np.random.default_rng(seed)
         moved = new_pos + rng.normal(scale=jitter * target_edge, size=new_pos.shape)
         new_pos, _, _ = closest_points(pos, face, moved)
     return new_pos, new_face
+
+
+def _remesh_without_jitter(pos: np.ndarray, face: np.ndarray, target_edge: float,
+                           iterations: int, fallback: bool) -> Tuple[np.ndarray, np.ndarray]:
+    """:func:`isotropic_remesh` up to its jitter (the part that the cache holds)."""
+    try:
+        new_pos, new_face = _guarded_botsch(pos, face, target_edge, iterations)
+    except RemeshError as error:
+        if not fallback:
+            raise
+        new_pos, new_face = _stepwise_botsch(pos, face, target_edge, iterations, error)
+    new_pos, new_face = _without_degenerate_faces(new_pos, new_face)
+    if len(new_face) == 0:
+        raise RemeshError(f"isotropic remeshing of a mesh with {len(pos)} vertices and "
+                          f"{len(face)} faces (target edge {target_edge:.4g}) left no "
+                          f"triangle of non-zero area (a mesh of many tiny pieces, e.g. "
+                          f"unwelded triangles, can do this)")
+    return new_pos, new_face
+
+
+#: Part of every remesh cache key: raise it when the remesh of a given input
+#: changes (the remesher's call, the fallback, the clean-up of its output), so
+#: that files written before are not read.
+REMESH_CACHE_VERSION = 1
+
+
+def _remesh_cache_path(cache_dir: Path, pos: np.ndarray, face: np.ndarray, target_edge: float,
+                       iterations: int, fallback: bool) -> Path:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        library = version("gpytoolbox")
+    except PackageNotFoundError:  # pragma: no cover - an unpackaged checkout
+        library = "unknown"
+    key = hashlib.sha1(f"isotropic_remesh/{REMESH_CACHE_VERSION} gpytoolbox={library} "
+                       f"target_edge={float(target_edge)!r} iterations={int(iterations)} "
+                       f"fallback={bool(fallback)}".encode())
+    for arr in (pos, face):
+        key.update(f"{arr.dtype}{arr.shape}".encode())
+        key.update(arr.tobytes())
+    return cache_dir / f"{key.hexdigest()}.npz"
+
+
+def _read_cached_remesh(path: Path) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """The remesh stored at ``path``, or None if there is none or it is unusable
+    (then with a warning, and the caller recomputes it and overwrites the file)."""
+    from .validation import MeshWarning
+
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as stored:
+            new_pos = np.ascontiguousarray(stored["pos"], dtype=np.float64)
+            new_face = np.ascontiguousarray(stored["face"], dtype=np.int64)
+        new_pos, new_face = _as_mesh(new_pos, new_face)
+        if not len(new_face) or not np.isfinite(new_pos).all():
+            raise ValueError("no faces" if not len(new_face) else "non-finite positions")
+    except Exception as error:  # noqa: BLE001 - any failure means "recompute"
+        warnings.warn(f"remesh cache file {path} is unreadable or invalid "
+                      f"({type(error).__name__}: {error}); remeshing again", MeshWarning,
+                      stacklevel=3)
+        return None
+    return new_pos, new_face
+
+
+def _write_cached_remesh(path: Path, pos: np.ndarray, face: np.ndarray) -> None:
+    from torch_acs.utils.files import atomic_write
+
+    from .validation import MeshWarning
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda f: np.savez(f, pos=pos, face=face))
+    except OSError as error:
+        warnings.warn(f"could not write the remesh cache file {path} ({error}); the remesh "
+                      f"is used without being cached", MeshWarning, stacklevel=3)
 
 
 def _without_degenerate_faces(pos: np.ndarray, face: np.ndarray):

@@ -103,12 +103,23 @@ class RemeshTransform(BaseTransform):
             one iteration per call
             (:func:`~torch_acs.geometry.remesh.isotropic_remesh`'s fallback,
             which rescues SCAPE ``mesh016``). (default: :obj:`True`)
+        cache_dir (str or Path, optional): If set, remeshes are cached there
+            (:func:`~torch_acs.geometry.remesh.isotropic_remesh`'s cache: keyed
+            by the input mesh and the drawn target length, the jitters applied
+            afresh), so that datasets pre-processed again for another model or
+            input feature skip the remesher. A location, not a parameter: it is
+            left out of the transform's fingerprint and repr, so dataset caches
+            keyed by those do not depend on it. (default: :obj:`None`)
     """
+
+    #: Attributes that :func:`torch_acs.utils.files.fingerprint` leaves out.
+    fingerprint_exclude = ("cache_dir",)
 
     def __init__(self, num_vertices: int = 4000, iterations: int = 10,
                  length_jitter: float = 0.0, vertex_jitter: float = 0.0,
                  seed: Optional[int] = None, keep_map: bool = True,
-                 on_failure: str = "raise", fallback: bool = True):
+                 on_failure: str = "raise", fallback: bool = True,
+                 cache_dir: Optional[str] = None):
         if on_failure not in ("raise", "keep"):
             raise ValueError(f"on_failure must be 'raise' or 'keep' (got {on_failure!r})")
         self.on_failure = on_failure
@@ -127,6 +138,7 @@ class RemeshTransform(BaseTransform):
         self.vertex_jitter = float(vertex_jitter)
         self.seed = seed
         self.keep_map = bool(keep_map)
+        self.cache_dir = cache_dir
         self._rng = np.random.default_rng(seed)
 
     def remesh(self, pos: np.ndarray, face: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
@@ -136,7 +148,8 @@ class RemeshTransform(BaseTransform):
             h *= self._rng.uniform(1.0 - self.length_jitter, 1.0 + self.length_jitter)
         sub_seed = int(self._rng.integers(2 ** 63)) if self.vertex_jitter > 0 else None
         return isotropic_remesh(pos, face, h, iterations=self.iterations, seed=sub_seed,
-                                jitter=self.vertex_jitter, fallback=self.fallback)
+                                jitter=self.vertex_jitter, fallback=self.fallback,
+                                cache_dir=self.cache_dir)
 
     def forward(self, data: Data) -> Data:
         pos_t, face_t = getattr(data, "pos", None), getattr(data, "face", None)

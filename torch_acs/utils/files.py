@@ -63,7 +63,9 @@ def fingerprint(obj: Any, _depth: int = 0) -> str:
     * bound methods by their function and the object they are bound to
       (``obj.transform`` changes with ``obj``'s attributes);
     * built-in functions and classes by qualified name only;
-    * other objects by class and attributes (``__dict__``), else by ``repr``
+    * other objects by class and attributes (``__dict__``, less the names in
+      the class's ``fingerprint_exclude`` tuple: locations such as a cache
+      folder, which do not change what the object computes), else by ``repr``
       unless that holds a memory address.
 
     Not detected (pass ``force_reload=True`` after such a change): the module
@@ -104,7 +106,9 @@ def fingerprint(obj: Any, _depth: int = 0) -> str:
     if state is None:
         text = repr(obj)
         return name if ' at 0x' in text else f'{name}:{text}'
-    return f'{name}({fingerprint(dict(state), deeper)})'
+    excluded = getattr(type(obj), 'fingerprint_exclude', ())
+    state = {k: v for k, v in state.items() if k not in excluded}
+    return f'{name}({fingerprint(state, deeper)})'
 
 
 def _function_fingerprint(function: types.FunctionType, depth: int) -> str:
