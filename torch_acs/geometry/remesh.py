@@ -245,8 +245,7 @@ def _write_cached_remesh(path: Path, pos: np.ndarray, face: np.ndarray) -> None:
 
     from .validation import MeshWarning
 
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+    try:  # atomic_write creates the folder
         atomic_write(path, lambda f: np.savez(f, pos=pos, face=face))
     except OSError as error:
         warnings.warn(f"could not write the remesh cache file {path} ({error}); the remesh "
