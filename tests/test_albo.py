@@ -213,6 +213,68 @@ def test_transform_cache(tmp_path):
     assert len(list(tmp_path.glob("*.npz"))) == 2
 
 
+@pytest.fixture
+def cached_sphere(tmp_path):
+    pos, face = bumpy_sphere(1)
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T))
+    t = ALBOTransform(num_angles=4, cache_dir=str(tmp_path))
+    first = t(data.clone())
+    (path,) = tmp_path.glob("*.npz")
+    return data, t, first, path
+
+
+@pytest.mark.parametrize("damage", ["truncated", "not npz", "pickled", "wrong angles",
+                                    "float index", "index out of range", "nan weight"])
+def test_a_damaged_operator_cache_file_is_recomputed(cached_sphere, damage):
+    import warnings
+
+    from torch_acs.geometry.validation import MeshWarning
+
+    data, t, first, path = cached_sphere
+    index, weight = first.albo_index.numpy(), first.albo_weight.numpy()
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[:300])
+    elif damage == "not npz":
+        path.write_bytes(b"not an npz file")
+    elif damage == "pickled":
+        with open(path, "wb") as stream:
+            np.savez(stream, index=np.array([index], dtype=object), weight=weight)
+    else:
+        index, weight = index.copy(), weight.copy()
+        if damage == "wrong angles":
+            weight = weight[:, :3]
+        elif damage == "float index":
+            index = index.astype(np.float64)
+        elif damage == "index out of range":
+            index[1, -1] = data.num_nodes
+        else:
+            weight[5, 2] = np.nan
+        with open(path, "wb") as stream:
+            np.savez(stream, index=index, weight=weight)
+    with pytest.warns(MeshWarning, match="cache file .* computing the ALBO operators again"):
+        again = t(data.clone())
+    assert torch.equal(again.albo_index, first.albo_index)
+    assert torch.equal(again.albo_weight, first.albo_weight)
+    with warnings.catch_warnings():  # the file was replaced by a good one
+        warnings.simplefilter("error")
+        third = t(data.clone())
+    assert torch.equal(third.albo_weight, first.albo_weight)
+
+
+def test_an_unwritable_operator_cache_folder_warns_and_computes(tmp_path):
+    from torch_acs.geometry.validation import MeshWarning
+
+    pos, face = bumpy_sphere(1)
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T))
+    blocker = tmp_path / "a file"
+    blocker.write_text("in the way")
+    with pytest.warns(MeshWarning, match="could not write the cache file .* ALBO operators"):
+        got = ALBOTransform(num_angles=4, cache_dir=str(blocker / "albo"))(data.clone())
+    want = ALBOTransform(num_angles=4)(data.clone())
+    assert torch.equal(got.albo_index, want.albo_index)
+    assert torch.equal(got.albo_weight, want.albo_weight)
+
+
 def test_faust_reference_figures(faust0):
     pos, face = faust0
     op = albo_operators(pos, face, alpha=10.0, num_angles=8, curvature_smoothing=10)

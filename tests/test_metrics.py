@@ -107,6 +107,16 @@ def test_corrupt_geodesic_cache_is_recomputed(tmp_path):
         GeodesicDistances(pos, face, cache_dir=tmp_path, progress=False)
 
 
+def test_an_unwritable_geodesic_cache_folder_warns_and_computes(tmp_path):
+    pos, face = plane_grid(9)
+    blocker = tmp_path / 'a file'
+    blocker.write_text('in the way')
+    with pytest.warns(UserWarning, match='could not write the cache file .* geodesic'):
+        got = GeodesicDistances(pos, face, cache_dir=blocker / 'geo', progress=False)
+    want = GeodesicDistances(pos, face, use_cache=False, progress=False)
+    np.testing.assert_array_equal(got.matrix, want.matrix)
+
+
 def test_default_geodesic_cache_dir(monkeypatch, tmp_path):
     monkeypatch.setenv('TORCH_ACS_CACHE', str(tmp_path))
     assert default_geodesic_cache_dir() == tmp_path / 'geodesics'

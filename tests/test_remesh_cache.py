@@ -93,7 +93,7 @@ def test_a_bad_cache_file_is_recomputed_with_a_warning(torus, tmp_path, damage):
             bad_pos[3, 1] = np.nan
         with open(path, "wb") as stream:
             np.savez(stream, pos=bad_pos, face=bad_face)
-    with pytest.warns(MeshWarning, match="remesh cache file .* remeshing again"):
+    with pytest.warns(MeshWarning, match="cache file .* computing the remesh again"):
         got = rm.isotropic_remesh(pos, face, h, iterations=6, cache_dir=tmp_path)
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
@@ -107,7 +107,7 @@ def test_an_unwritable_cache_folder_warns_and_still_remeshes(torus, tmp_path, mo
     pos, face, h = torus
     blocker = tmp_path / "a file"
     blocker.write_text("in the way")
-    with pytest.warns(MeshWarning, match="could not write the remesh cache"):
+    with pytest.warns(MeshWarning, match="could not write the cache file .* remesh"):
         got = rm.isotropic_remesh(pos, face, h, iterations=6, cache_dir=blocker / "remesh")
     want = rm.isotropic_remesh(pos, face, h, iterations=6)
     np.testing.assert_array_equal(got[1], want[1])

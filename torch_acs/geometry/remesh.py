@@ -48,9 +48,9 @@ from scipy.spatial import cKDTree
 
 from .mesh import face_areas, mesh_edges
 
-__all__ = ["RemeshError", "REMESH_TIMEOUT", "REMESH_CACHE_VERSION", "isotropic_remesh", "resolution_edge_length", "closest_point_map",
-           "closest_points", "point_triangle_barycentric", "carry_labels",
-           "interpolate_values", "edge_lengths"]
+__all__ = ["RemeshError", "REMESH_TIMEOUT", "REMESH_CACHE_VERSION", "isotropic_remesh",
+           "resolution_edge_length", "closest_point_map", "closest_points",
+           "point_triangle_barycentric", "carry_labels", "interpolate_values", "edge_lengths"]
 
 #: Area of an equilateral triangulation per vertex is ``sqrt(3)/2 h^2``
 #: (``F ~ 2 N`` triangles of area ``sqrt(3)/4 h^2``) on a closed mesh.
@@ -221,35 +221,27 @@ def _remesh_cache_path(cache_dir: Path, pos: np.ndarray, face: np.ndarray, targe
 def _read_cached_remesh(path: Path) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     """The remesh stored at ``path``, or None if there is none or it is unusable
     (then with a warning, and the caller recomputes it and overwrites the file)."""
+    from torch_acs.utils.files import read_cached_arrays
+
     from .validation import MeshWarning
 
-    if not path.exists():
-        return None
-    try:
-        with np.load(path) as stored:
-            new_pos = np.ascontiguousarray(stored["pos"], dtype=np.float64)
-            new_face = np.ascontiguousarray(stored["face"], dtype=np.int64)
-        new_pos, new_face = _as_mesh(new_pos, new_face)
+    def check(new_pos, new_face):
+        if new_pos.dtype.kind != "f" or new_face.dtype.kind not in "iu":
+            raise ValueError(f"dtypes {new_pos.dtype} / {new_face.dtype}")
+        _as_mesh(new_pos, new_face)
         if not len(new_face) or not np.isfinite(new_pos).all():
             raise ValueError("no faces" if not len(new_face) else "non-finite positions")
-    except Exception as error:  # noqa: BLE001 - any failure means "recompute"
-        warnings.warn(f"remesh cache file {path} is unreadable or invalid "
-                      f"({type(error).__name__}: {error}); remeshing again", MeshWarning,
-                      stacklevel=3)
-        return None
-    return new_pos, new_face
+
+    cached = read_cached_arrays(path, ("pos", "face"), check, "remesh", MeshWarning)
+    return None if cached is None else _as_mesh(*cached)
 
 
 def _write_cached_remesh(path: Path, pos: np.ndarray, face: np.ndarray) -> None:
-    from torch_acs.utils.files import atomic_write
+    from torch_acs.utils.files import write_cached_arrays
 
     from .validation import MeshWarning
 
-    try:  # atomic_write creates the folder
-        atomic_write(path, lambda f: np.savez(f, pos=pos, face=face))
-    except OSError as error:
-        warnings.warn(f"could not write the remesh cache file {path} ({error}); the remesh "
-                      f"is used without being cached", MeshWarning, stacklevel=3)
+    write_cached_arrays(path, {"pos": pos, "face": face}, "remesh", MeshWarning)
 
 
 def _without_degenerate_faces(pos: np.ndarray, face: np.ndarray):
@@ -339,8 +331,6 @@ def _guarded_botsch(pos, face, target_edge, iterations, time_fraction=1.0):
 def _stepwise_botsch(pos, face, target_edge, iterations, error):
     """The fallback of :func:`isotropic_remesh`: one ``remesh_botsch`` iteration per
     guarded call, each on the previous result, then a projection onto the input."""
-    import warnings
-
     from .validation import MeshWarning
 
     cur_pos, cur_face = pos, face

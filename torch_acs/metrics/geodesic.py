@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import warnings
 from pathlib import Path
 from typing import Optional, Union
 
@@ -96,7 +95,8 @@ class GeodesicDistances:
     The cache file is ``<cache_dir>/<sha256 of method, options, pos and face bytes>.npy``
     (float32, :math:`N^2` entries: 190 MB for FAUST's 6890 vertices), written
     atomically (temporary file, then :func:`os.replace`).  An unreadable or
-    mis-shaped cache file is reported with a warning and recomputed.
+    mis-shaped cache file is reported with a warning and recomputed; a folder
+    that cannot be written gives a warning and the distances uncached.
 
     Args:
         pos (Tensor or numpy.ndarray): ``[N, 3]`` vertex positions.
@@ -163,24 +163,23 @@ class GeodesicDistances:
         return self.matrix[_as_numpy(source, np.int64), _as_numpy(target, np.int64)]
 
     def _read_cache(self, num_nodes: int, mmap: bool) -> Optional[np.ndarray]:
-        path = self.cache_path
-        if not path.exists():
-            return None
-        try:
+        from ..utils.files import read_cache_file
+
+        def load(path: Path) -> np.ndarray:
             matrix = np.load(path, mmap_mode='r' if mmap else None, allow_pickle=False)
             if matrix.shape != (num_nodes, num_nodes) or matrix.dtype != np.float32:
                 raise ValueError(f'expected float32 {[num_nodes] * 2}, found {matrix.dtype} '
                                  f'{list(matrix.shape)}')
             return matrix
-        except Exception as error:  # noqa: BLE001 - any failure means "recompute"
-            warnings.warn(f'Geodesic cache {path} is unreadable ({type(error).__name__}: {error}); '
-                          f'recomputing it.', stacklevel=3)
-            return None
+
+        return read_cache_file(self.cache_path, load, 'geodesic distances')
 
     def _write_cache(self, matrix: np.ndarray) -> None:
-        from ..utils.files import atomic_write
+        from ..utils.files import write_cache_file
 
-        atomic_write(self.cache_path, lambda stream: np.save(stream, matrix, allow_pickle=False))
+        write_cache_file(self.cache_path,
+                         lambda stream: np.save(stream, matrix, allow_pickle=False),
+                         'geodesic distances')
 
     def __repr__(self) -> str:
         return (f'{self.__class__.__name__}(num_nodes={self.num_nodes}, '

@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 from typing import Optional
 
@@ -12,8 +11,8 @@ from torch_geometric.transforms import BaseTransform
 
 from ..geometry.albo import albo_operators, check_albo_parameters
 from ..geometry.mesh import face_areas
-from ..geometry.validation import degenerate_faces, normalize_scale, unit_roundoff
-from ..utils.files import atomic_write
+from ..geometry.validation import MeshWarning, degenerate_faces, normalize_scale, unit_roundoff
+from ..utils.files import read_cached_arrays, write_cached_arrays
 
 
 class ALBOTransform(BaseTransform):
@@ -87,7 +86,11 @@ class ALBOTransform(BaseTransform):
             ACSCNN release). (default: :obj:`"robust"`)
         cache_dir (str, optional): If set, operators are cached there as
             :obj:`.npz` files keyed by a hash of the mesh and of the
-            hyperparameters. (default: :obj:`None`)
+            hyperparameters. A file that cannot be read back or does not
+            hold operators of this mesh is recomputed and overwritten, a
+            folder that cannot be written leaves the operators uncached
+            (both with a :class:`~torch_acs.geometry.validation.MeshWarning`).
+            (default: :obj:`None`)
         lambda_bound (float, optional): :obj:`None` computes :math:`\lambda^*`
             to full precision (the paper's operator). A number :math:`\epsilon
             \in (0, 0.1]` replaces it by an upper bound at most
@@ -239,12 +242,27 @@ class ALBOTransform(BaseTransform):
         for arr in (pos, face):
             key.update(str(arr.shape).encode())
             key.update(np.ascontiguousarray(arr).tobytes())
-        path = os.path.join(self.cache_dir, key.hexdigest() + ".npz")
-        if os.path.exists(path):
-            with np.load(path) as cached:
-                return cached["index"], cached["weight"]
+        path = Path(self.cache_dir) / f"{key.hexdigest()}.npz"
+
+        def check(index, weight):
+            if index.dtype.kind not in "iu" or weight.dtype.kind != "f":
+                raise ValueError(f"dtypes {index.dtype} / {weight.dtype}")
+            if index.ndim != 2 or index.shape[0] != 2 or \
+                    weight.shape != (index.shape[1], self.num_angles):
+                raise ValueError(f"shapes {list(index.shape)} / {list(weight.shape)} for "
+                                 f"{self.num_angles} angles")
+            if index.size and (index.min() < 0 or index.max() >= len(pos)):
+                raise ValueError(f"vertex indices outside [0, {len(pos)})")
+            if not np.isfinite(weight).all():
+                raise ValueError("non-finite weights")
+
+        cached = read_cached_arrays(path, ("index", "weight"), check, "ALBO operators",
+                                    MeshWarning)
+        if cached is not None:
+            return cached
         index, weight = self._compute(pos, face, roundoff)
-        atomic_write(Path(path), lambda f: np.savez(f, index=index, weight=weight))
+        write_cached_arrays(path, {"index": index, "weight": weight}, "ALBO operators",
+                            MeshWarning)
         return index, weight
 
     def __repr__(self) -> str:

@@ -1,5 +1,6 @@
 """File helpers shared by every writer of the package and its benchmarks: the
-cache location, stable keys that describe a (pre-)transform, atomic writes."""
+cache location, stable keys that describe a (pre-)transform, atomic writes, and
+the read-or-recompute pattern of the per-mesh array caches."""
 from __future__ import annotations
 
 import functools
@@ -10,13 +11,17 @@ import stat
 import tempfile
 import types
 from pathlib import Path
-from typing import Any, BinaryIO, Callable
+import warnings
+from typing import Any, BinaryIO, Callable, Mapping, Optional, Type, TypeVar
 
 import numpy as np
 import torch
 
 __all__ = ['default_cache_root', 'is_writable_location', 'fingerprint', 'key_digest',
-           'atomic_write', 'atomic_save', 'write_json']
+           'atomic_write', 'atomic_save', 'write_json', 'read_cache_file', 'write_cache_file',
+           'read_cached_arrays', 'write_cached_arrays']
+
+_T = TypeVar('_T')
 
 
 def default_cache_root() -> Path:
@@ -160,6 +165,58 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def read_cache_file(path: Path, load: Callable[[Path], _T], what: str,
+                    category: Type[Warning] = UserWarning) -> Optional[_T]:
+    """``load(path)``, or None when there is no file at ``path`` or ``load``
+    fails on it (then with a ``category`` warning that names the file and the
+    error: the caller recomputes ``what`` and overwrites the file).  ``load``
+    raises on content it cannot use, so a truncated, foreign or implausible file
+    is never returned."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        return load(path)
+    except Exception as error:  # noqa: BLE001 - any failure means "recompute"
+        warnings.warn(f'cache file {path} is unreadable or invalid ({type(error).__name__}: '
+                      f'{error}); computing the {what} again', category, stacklevel=3)
+        return None
+
+
+def write_cache_file(path: Path, write: Callable[[BinaryIO], None], what: str,
+                     category: Type[Warning] = UserWarning) -> bool:
+    """:func:`atomic_write` for a cache: a folder that cannot be written gives a
+    ``category`` warning instead of an error (the result is used uncached).
+    Returns whether the file was written."""
+    try:
+        atomic_write(Path(path), write)
+    except OSError as error:
+        warnings.warn(f'could not write the cache file {path} ({error}); the {what} is used '
+                      f'without being cached', category, stacklevel=3)
+        return False
+    return True
+
+
+def read_cached_arrays(path: Path, names: tuple, check: Callable[..., None], what: str,
+                       category: Type[Warning] = UserWarning) -> Optional[tuple]:
+    """The arrays ``names`` of the ``.npz`` file at ``path`` (no pickles), or
+    None as in :func:`read_cache_file`; ``check(*arrays)`` raises on arrays the
+    caller cannot use (wrong dtype or shape, non-finite values)."""
+    def load(file: Path) -> tuple:
+        with np.load(file, allow_pickle=False) as stored:
+            arrays = tuple(np.array(stored[name]) for name in names)
+        check(*arrays)
+        return arrays
+
+    return read_cache_file(path, load, what, category)
+
+
+def write_cached_arrays(path: Path, arrays: Mapping[str, np.ndarray], what: str,
+                        category: Type[Warning] = UserWarning) -> bool:
+    """Store ``arrays`` as an ``.npz`` file at ``path`` (:func:`write_cache_file`)."""
+    return write_cache_file(path, lambda stream: np.savez(stream, **arrays), what, category)
 
 
 def atomic_save(obj: Any, path: Path) -> None:
