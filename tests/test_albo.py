@@ -224,14 +224,16 @@ def cached_sphere(tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["truncated", "not npz", "pickled", "wrong angles",
-                                    "float index", "index out of range", "nan weight"])
+                                    "float index", "float32 weight", "index out of range",
+                                    "nan weight"])
 def test_a_damaged_operator_cache_file_is_recomputed(cached_sphere, damage):
     import warnings
 
     from torch_acs.geometry.validation import MeshWarning
 
     data, t, first, path = cached_sphere
-    index, weight = first.albo_index.numpy(), first.albo_weight.numpy()
+    with np.load(path) as stored:  # the arrays as written: int64 / float64
+        index, weight = stored["index"], stored["weight"]
     if damage == "truncated":
         path.write_bytes(path.read_bytes()[:300])
     elif damage == "not npz":
@@ -245,14 +247,18 @@ def test_a_damaged_operator_cache_file_is_recomputed(cached_sphere, damage):
             weight = weight[:, :3]
         elif damage == "float index":
             index = index.astype(np.float64)
+        elif damage == "float32 weight":
+            weight = weight.astype(np.float32)
         elif damage == "index out of range":
             index[1, -1] = data.num_nodes
         else:
             weight[5, 2] = np.nan
         with open(path, "wb") as stream:
             np.savez(stream, index=index, weight=weight)
-    with pytest.warns(MeshWarning, match="cache file .* computing the ALBO operators again"):
+    with pytest.warns(MeshWarning, match="cache file .* computing the ALBO operators again") \
+            as caught:
         again = t(data.clone())
+    assert caught[0].filename == __file__  # the warning points at the user's line
     assert torch.equal(again.albo_index, first.albo_index)
     assert torch.equal(again.albo_weight, first.albo_weight)
     with warnings.catch_warnings():  # the file was replaced by a good one

@@ -107,6 +107,22 @@ def test_corrupt_geodesic_cache_is_recomputed(tmp_path):
         GeodesicDistances(pos, face, cache_dir=tmp_path, progress=False)
 
 
+@pytest.mark.parametrize('damage', ['float64', 'wrong shape', 'pickled'])
+def test_a_geodesic_cache_file_of_the_wrong_kind_is_recomputed(tmp_path, damage):
+    pos, face = plane_grid(9)
+    first = GeodesicDistances(pos, face, cache_dir=tmp_path, progress=False)
+    matrix = first.matrix
+    bad = {'float64': matrix.astype(np.float64), 'wrong shape': matrix[:-1, :-1],
+           'pickled': np.array([matrix], dtype=object)}[damage]
+    with open(first.cache_path, 'wb') as stream:
+        np.save(stream, bad, allow_pickle=True)
+    with pytest.warns(UserWarning, match='cache file .* computing the geodesic distances') \
+            as caught:
+        second = GeodesicDistances(pos, face, cache_dir=tmp_path, progress=False)
+    assert caught[0].filename == __file__
+    np.testing.assert_allclose(second.matrix, matrix)
+
+
 def test_an_unwritable_geodesic_cache_folder_warns_and_computes(tmp_path):
     pos, face = plane_grid(9)
     blocker = tmp_path / 'a file'

@@ -74,7 +74,8 @@ def test_every_input_of_the_remesh_has_its_own_entry(torus, tmp_path):
         rm.REMESH_CACHE_VERSION = old
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "no faces", "bad index", "nan"])
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "no faces", "bad index", "nan",
+                                    "float face"])
 def test_a_bad_cache_file_is_recomputed_with_a_warning(torus, tmp_path, damage):
     pos, face, h = torus
     want = rm.isotropic_remesh(pos, face, h, iterations=6, cache_dir=tmp_path)
@@ -89,12 +90,15 @@ def test_a_bad_cache_file_is_recomputed_with_a_warning(torus, tmp_path, damage):
             bad_face = bad_face[:0]
         elif damage == "bad index":
             bad_face[0, 0] = len(bad_pos)
+        elif damage == "float face":
+            bad_face = bad_face.astype(np.float64)
         else:
             bad_pos[3, 1] = np.nan
         with open(path, "wb") as stream:
             np.savez(stream, pos=bad_pos, face=bad_face)
-    with pytest.warns(MeshWarning, match="cache file .* computing the remesh again"):
+    with pytest.warns(MeshWarning, match="cache file .* computing the remesh again") as caught:
         got = rm.isotropic_remesh(pos, face, h, iterations=6, cache_dir=tmp_path)
+    assert caught[0].filename == __file__
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
     with warnings.catch_warnings():  # replaced by a good file

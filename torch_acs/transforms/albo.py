@@ -86,8 +86,9 @@ class ALBOTransform(BaseTransform):
             ACSCNN release). (default: :obj:`"robust"`)
         cache_dir (str, optional): If set, operators are cached there as
             :obj:`.npz` files keyed by a hash of the mesh and of the
-            hyperparameters. A file that cannot be read back or does not
-            hold operators of this mesh is recomputed and overwritten, a
+            hyperparameters. A file that cannot be read back or is not a
+            valid operator file for this mesh (dtype, shape, vertex indices,
+            finite weights) is recomputed and overwritten, a
             folder that cannot be written leaves the operators uncached
             (both with a :class:`~torch_acs.geometry.validation.MeshWarning`).
             (default: :obj:`None`)
@@ -245,8 +246,8 @@ class ALBOTransform(BaseTransform):
         path = Path(self.cache_dir) / f"{key.hexdigest()}.npz"
 
         def check(index, weight):
-            if index.dtype.kind not in "iu" or weight.dtype.kind != "f":
-                raise ValueError(f"dtypes {index.dtype} / {weight.dtype}")
+            if index.dtype != np.int64 or weight.dtype != np.float64:  # as written
+                raise ValueError(f"dtypes {index.dtype} / {weight.dtype}, not int64 / float64")
             if index.ndim != 2 or index.shape[0] != 2 or \
                     weight.shape != (index.shape[1], self.num_angles):
                 raise ValueError(f"shapes {list(index.shape)} / {list(weight.shape)} for "

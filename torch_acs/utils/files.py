@@ -8,10 +8,11 @@ import hashlib
 import json
 import os
 import stat
+import sys
 import tempfile
 import types
-from pathlib import Path
 import warnings
+from pathlib import Path
 from typing import Any, BinaryIO, Callable, Mapping, Optional, Type, TypeVar
 
 import numpy as np
@@ -167,6 +168,24 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
         raise
 
 
+#: Packages whose frames a cache warning skips to reach the user's line: ours,
+#: and those that call into ours (a PyG transform's ``__call__``, ``nn.Module``).
+_LIBRARY_PACKAGES = ('torch_acs', 'torch_geometric', 'torch')
+
+
+def _outside_package_stacklevel() -> int:
+    """The ``stacklevel`` that makes a ``warnings.warn`` in the caller of this
+    function name the first frame outside :data:`_LIBRARY_PACKAGES` (the
+    user's line), however deep inside them the warning is raised."""
+    folders = tuple(os.path.dirname(os.path.abspath(module.__file__)) + os.sep
+                    for module in map(sys.modules.get, _LIBRARY_PACKAGES)
+                    if module is not None and getattr(module, '__file__', None))
+    frame, level = sys._getframe(1), 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(folders):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def read_cache_file(path: Path, load: Callable[[Path], _T], what: str,
                     category: Type[Warning] = UserWarning) -> Optional[_T]:
     """``load(path)``, or None when there is no file at ``path`` or ``load``
@@ -175,13 +194,14 @@ def read_cache_file(path: Path, load: Callable[[Path], _T], what: str,
     raises on content it cannot use, so a truncated, foreign or implausible file
     is never returned."""
     path = Path(path)
-    if not path.exists():
-        return None
     try:
+        if not path.exists():
+            return None
         return load(path)
     except Exception as error:  # noqa: BLE001 - any failure means "recompute"
         warnings.warn(f'cache file {path} is unreadable or invalid ({type(error).__name__}: '
-                      f'{error}); computing the {what} again', category, stacklevel=3)
+                      f'{error}); computing the {what} again', category,
+                      stacklevel=_outside_package_stacklevel())
         return None
 
 
@@ -194,7 +214,7 @@ def write_cache_file(path: Path, write: Callable[[BinaryIO], None], what: str,
         atomic_write(Path(path), write)
     except OSError as error:
         warnings.warn(f'could not write the cache file {path} ({error}); the {what} is used '
-                      f'without being cached', category, stacklevel=3)
+                      f'without being cached', category, stacklevel=_outside_package_stacklevel())
         return False
     return True
 
