@@ -206,17 +206,14 @@ def read_cache_file(path: Path, load: Callable[[Path], _T], what: str,
 
 
 def write_cache_file(path: Path, write: Callable[[BinaryIO], None], what: str,
-                     category: Type[Warning] = UserWarning) -> bool:
+                     category: Type[Warning] = UserWarning) -> None:
     """:func:`atomic_write` for a cache: a folder that cannot be written gives a
-    ``category`` warning instead of an error (the result is used uncached).
-    Returns whether the file was written."""
+    ``category`` warning instead of an error (the result is used uncached)."""
     try:
         atomic_write(Path(path), write)
     except OSError as error:
         warnings.warn(f'could not write the cache file {path} ({error}); the {what} is used '
                       f'without being cached', category, stacklevel=_outside_package_stacklevel())
-        return False
-    return True
 
 
 def read_cached_arrays(path: Path, names: tuple, check: Callable[..., None], what: str,
@@ -234,9 +231,9 @@ def read_cached_arrays(path: Path, names: tuple, check: Callable[..., None], wha
 
 
 def write_cached_arrays(path: Path, arrays: Mapping[str, np.ndarray], what: str,
-                        category: Type[Warning] = UserWarning) -> bool:
+                        category: Type[Warning] = UserWarning) -> None:
     """Store ``arrays`` as an ``.npz`` file at ``path`` (:func:`write_cache_file`)."""
-    return write_cache_file(path, lambda stream: np.savez(stream, **arrays), what, category)
+    write_cache_file(path, lambda stream: np.savez(stream, **arrays), what, category)
 
 
 def atomic_save(obj: Any, path: Path) -> None:
