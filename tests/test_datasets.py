@@ -181,9 +181,10 @@ def test_faust_corrupt_cache_is_rebuilt(tmp_path):
     kwargs = dict(root=FAUST_ROOT, split='test', processed_dir=tmp_path, log=False)
     path = FAUST(**kwargs).processed_path
     path.write_bytes(path.read_bytes()[:1000])  # truncated, as by a crash without atomic writes
-    with pytest.warns(CorruptCacheWarning, match='corrupt'):
+    with pytest.warns(CorruptCacheWarning, match='unreadable or invalid') as caught:
         rebuilt = FAUST(**kwargs)
     assert len(rebuilt) == 20 and rebuilt[0].pos.shape == (6890, 3)
+    assert caught[0].filename == __file__  # the warning points at the caller's line
     with warnings.catch_warnings():
         warnings.simplefilter('error')
         FAUST(**kwargs)  # the rewritten file is valid

@@ -52,7 +52,7 @@ def test_a_hit_returns_the_stored_remesh_without_remeshing(torus, tmp_path, monk
     assert not np.allclose(jittered[1][0], jittered[2][0])
 
 
-def test_every_input_of_the_remesh_has_its_own_entry(torus, tmp_path):
+def test_every_input_of_the_remesh_has_its_own_entry(torus, tmp_path, monkeypatch):
     pos, face, h = torus
     runs = [(pos, face, h, 6, True), (pos, face, 1.1 * h, 6, True), (pos, face, h, 5, True),
             (pos, face, h, 6, False), (pos * 1.01, face, h, 6, True),
@@ -72,6 +72,9 @@ def test_every_input_of_the_remesh_has_its_own_entry(torus, tmp_path):
         assert rm._remesh_cache_path(tmp_path, *rm._as_mesh(pos, face), h, 6, True) != first
     finally:
         rm.REMESH_CACHE_VERSION = old
+    assert rm._remesher_version() not in ("", "unknown")
+    monkeypatch.setattr(rm, "_remesher_version", lambda: "0.0.0-other")
+    assert rm._remesh_cache_path(tmp_path, *rm._as_mesh(pos, face), h, 6, True) != first
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "no faces", "bad index", "nan",

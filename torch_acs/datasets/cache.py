@@ -2,7 +2,6 @@
 made it, checked reads, and the filter/transform loop of ``process``."""
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Tuple
 
@@ -10,7 +9,7 @@ import torch
 from torch_geometric.data import Data
 from tqdm.auto import tqdm
 
-from torch_acs.utils.files import atomic_save
+from torch_acs.utils.files import atomic_save, read_cache_file
 
 CACHE_FORMAT = 'torch_acs-dataset-cache/1'
 
@@ -33,24 +32,18 @@ def load_collated(path: Path, key: str) -> Optional[Tuple[Data, Optional[Dict], 
 
     Returns ``(data, slices, extra)``, or :obj:`None` when the file is missing
     or was written for another key.  A file that exists but cannot be read (a
-    truncated or otherwise corrupt cache) raises a :class:`CorruptCacheWarning`
-    warning and returns :obj:`None`, so that the caller rebuilds it.
+    truncated or otherwise corrupt cache) gives a :class:`CorruptCacheWarning`
+    and returns :obj:`None`, so that the caller rebuilds it.
     """
-    path = Path(path)
-    if not path.exists():
-        return None
-    try:
-        stored = torch.load(path, map_location='cpu', weights_only=True)
+    def load(file: Path) -> Optional[Tuple[Data, Optional[Dict], Dict]]:
+        stored = torch.load(file, map_location='cpu', weights_only=True)
         if not isinstance(stored, dict) or stored.get('format') != CACHE_FORMAT:
             raise ValueError(f'not a {CACHE_FORMAT} file')
         if stored['key'] != key:
             return None
-        data = Data.from_dict(stored['data'])
-        return data, stored['slices'], stored.get('extra', {})
-    except Exception as error:  # noqa: BLE001 - any failure means "rebuild"
-        warnings.warn(f'Cache file {path} is corrupt or unreadable ({type(error).__name__}: '
-                      f'{error}); it is being rebuilt.', CorruptCacheWarning, stacklevel=3)
-        return None
+        return Data.from_dict(stored['data']), stored['slices'], stored.get('extra', {})
+
+    return read_cache_file(Path(path), load, 'processed dataset', CorruptCacheWarning)
 
 
 def prepare_examples(examples: Iterable[Data], pre_filter: Optional[Callable],

@@ -38,6 +38,7 @@ closest-point maps) takes about 2.4 s per FAUST mesh at 4000 vertices.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import warnings
 from pathlib import Path
@@ -201,15 +202,19 @@ def _remesh_without_jitter(pos: np.ndarray, face: np.ndarray, target_edge: float
 REMESH_CACHE_VERSION = 1
 
 
-def _remesh_cache_path(cache_dir: Path, pos: np.ndarray, face: np.ndarray, target_edge: float,
-                       iterations: int, fallback: bool) -> Path:
+@functools.lru_cache(maxsize=None)
+def _remesher_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
     try:
-        library = version("gpytoolbox")
+        return version("gpytoolbox")
     except PackageNotFoundError:  # pragma: no cover - an unpackaged checkout
-        library = "unknown"
-    key = hashlib.sha1(f"isotropic_remesh/{REMESH_CACHE_VERSION} gpytoolbox={library} "
+        return "unknown"
+
+
+def _remesh_cache_path(cache_dir: Path, pos: np.ndarray, face: np.ndarray, target_edge: float,
+                       iterations: int, fallback: bool) -> Path:
+    key = hashlib.sha1(f"isotropic_remesh/{REMESH_CACHE_VERSION} gpytoolbox={_remesher_version()} "
                        f"target_edge={float(target_edge)!r} iterations={int(iterations)} "
                        f"fallback={bool(fallback)}".encode())
     for arr in (pos, face):
