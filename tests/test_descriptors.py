@@ -206,3 +206,24 @@ def test_vertices_only_in_zero_area_faces_are_named():
     face = np.concatenate([face, [[n, n + 1, n + 2]]])
     with pytest.raises(ValueError, match="only in faces of zero area"):
         list(component_eigenpairs(pos, face, 8))
+
+
+def test_bad_meshes_get_the_mesh_checks_message():
+    """NaN, out-of-range indices and [F, 3] faces are named (they used to end in
+    'Factor is exactly singular', a scipy index error or a zero-area message)."""
+    pos, face = primitives.icosphere(2)
+    features = SpectralFeatures(("hks", "xyz"), k=8)
+    nan = pos.copy()
+    nan[5, 2] = np.nan
+    with pytest.raises(ValueError, match="pos has NaN or infinite coordinates at .*5"):
+        features.compute(nan, face)
+    far = face.copy()
+    far[3, 1] = 999
+    with pytest.raises(ValueError, match=r"outside \[0, 162\) in 1 faces: \[3\]"):
+        features.compute(pos, far)
+    data = Data(pos=torch.tensor(pos), face=torch.tensor(face))  # [F, 3], not PyG's [3, F]
+    with pytest.raises(ValueError, match=r"got \[320, 3\]\); it looks like \[F, 3\]: use "
+                                         r"data\.face\.t\(\)"):
+        features(data)
+    with pytest.raises(ValueError, match="SpectralFeatures needs a triangle mesh.*Laplacian"):
+        features(Data(pos=torch.tensor(pos)))

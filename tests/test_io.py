@@ -1,6 +1,7 @@
 """torch_acs.io: read_mesh for OFF / OBJ / PLY, against small files written by hand."""
 import re
 import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -205,6 +206,10 @@ def test_obj_errors(tmp_path):
                'fewer than 3 coordinates')
     raises_for(write(tmp_path, 'entry.obj', verts + 'f 1 /2 3\n'), "face entry '/2'")
     raises_for(write(tmp_path, 'edge.obj', verts + 'f 1 2\n'), r'1 degenerate face\(s\)')
+    # int() would read these as 10 and 1: only an optional sign and ASCII digits are an index
+    raises_for(write(tmp_path, 'underscore.obj', verts + 'f 1_0 2 3\n'), "face entry '1_0'")
+    raises_for(write(tmp_path, 'arabic.obj', verts + 'f \u0661 2 3\n'), "face entry '\u0661'")
+    check(read_mesh(write(tmp_path, 'plus.obj', verts + 'f +1 2 3\n')), POS, [[0, 1, 2]])
 
 
 def test_obj_byte_order_mark(tmp_path):
@@ -256,9 +261,41 @@ def test_coordinates_beyond_float32_raise(tmp_path):
               b'property double z\nelement face 1\nproperty list uchar int vertex_indices\n'
               b'end_header\n')
     path = write(tmp_path, 'big.ply', header + b'0 0 0\n1e39 0 0\n0 1 0\n3 0 1 2\n')
-    raises_for(path, 'beyond the float32 range')
+    raises_for(path, 'beyond the float32 range.*dtype=torch.float64')
+    assert read_mesh(path, dtype=torch.float64).pos[1, 0].item() == 1e39
     pos, face = read_ply(path)
     np.testing.assert_array_equal(pos, [[0, 0, 0], [1e39, 0, 0], [0, 1, 0]])
+
+
+def test_far_from_the_origin_float32_warns_and_float64_keeps_every_digit(tmp_path):
+    """Georeferenced coordinates (metres, 4,200 km north): float32 is spaced 0.5 m
+    there, far coarser than the 1.7 m body; read_mesh says so and float64 keeps them."""
+    from torch_acs.geometry.validation import MeshWarning
+
+    pos = POS.astype(np.float64) * 1.7 + np.array([3e5 + 0.123, 0.0, 4.2e6 + 0.456])
+    body = ''.join(f'{x:.17g} {y:.17g} {z:.17g}\n' for x, y, z in pos) + ''.join(
+        f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    path = write(tmp_path, 'utm.ply', ply_header('ascii', ['double x', 'double y', 'double z'],
+                                                 ['list uchar int vertex_indices']) + body.encode())
+    with pytest.warns(MeshWarning, match=re.escape(str(path)) + r': float32 rounds the '
+                      r'coordinates by up to 0\.[0-9]+ .*dtype=torch\.float64') as caught:
+        rounded = read_mesh(path)
+    assert caught[0].filename == __file__  # the warning names the caller's line
+    assert rounded.pos.dtype == torch.float32
+    assert np.abs(rounded.pos.double().numpy() - pos).max() > 0.05
+    exact = read_mesh(path, dtype=torch.float64)
+    assert exact.pos.dtype == torch.float64
+    np.testing.assert_array_equal(exact.pos.numpy(), pos)
+    np.testing.assert_array_equal(exact.face.numpy(), TRIS.T)
+    # the same body near the origin, in millimetres: float32 is plenty, no warning
+    near = write(tmp_path, 'near.obj', ''.join(f'v {x:.17g} {y:.17g} {z:.17g}\n' for x, y, z in
+                                               (pos - pos.mean(axis=0)) * 1000)
+                 + ''.join(f'f {a + 1} {b + 1} {c + 1}\n' for a, b, c in TRIS))
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        read_mesh(near)
+    with pytest.raises(ValueError, match='dtype must be torch.float32 or torch.float64'):
+        read_mesh(near, dtype=torch.float16)
 
 
 # ------------------------------------------------------------------------------ PLY
@@ -302,6 +339,29 @@ def test_ply_binary_big_endian_mixed_polygons_and_uint_indices(tmp_path):
     body += struct.pack('>B3I', 3, 2, 3, 4)
     check(read_mesh(write(tmp_path, 'be.ply', header + body)), POS,
           [[0, 1, 4], [0, 1, 2], [0, 2, 3], [2, 3, 4]])
+
+
+@pytest.mark.parametrize('fmt', ['ascii', 'binary_little_endian', 'binary_big_endian'])
+def test_ply_float_index_lists_must_hold_whole_numbers(tmp_path, fmt):
+    """Some exporters write ``list uchar float vertex_indices``: whole numbers are
+    indices; 2.7 is an error (int() would silently make it vertex 2)."""
+    def ply(name, faces):
+        header = ply_header(fmt, ['float x', 'float y', 'float z'],
+                            ['list uchar float vertex_indices'])
+        if fmt == 'ascii':
+            body = (vertex_lines() + ''.join(f'3 {a:g} {b:g} {c:g}\n' for a, b, c in faces)).encode()
+        else:
+            end = '<' if fmt == 'binary_little_endian' else '>'
+            body = b''.join(struct.pack(end + '3f', *p) for p in POS.tolist())
+            body += b''.join(struct.pack(end + 'B3f', 3, *f) for f in faces)
+        return write(tmp_path, name, header + body)
+
+    check(read_mesh(ply('whole.ply', TRIS.astype(float).tolist())), POS, TRIS)
+    broken = TRIS.astype(float)
+    broken[1, 2] = 2.7
+    raises_for(ply('broken.ply', broken.tolist()), r"'vertex_indices' is a list of floats holding "
+                                                   r"1 vertex index\(es\) that are not whole "
+                                                   r"numbers, e\.g\. 2\.7")
 
 
 def test_ply_errors(tmp_path):

@@ -223,6 +223,11 @@ def test_files_and_data_give_the_same_prediction(model, unseen, tmp_path):
                                                                max_rows=mesh.num_nodes),
                                                     dtype=torch.float32), face=mesh.face))
     assert torch.equal(from_file, from_data)
+    # georeferenced (4,200 km from the origin): the file is read in float64, as
+    # the positions the mesh had (float32 would round them by 0.25 m, at chance)
+    far = mesh.pos.double() + torch.tensor([3e5, 0.0, 4.2e6], dtype=torch.float64)
+    write_off(path, far, mesh.face.T)
+    assert torch.equal(model.predict(path), model.predict(Data(pos=far, face=mesh.face)))
 
 
 def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):

@@ -414,3 +414,24 @@ def test_degenerate_faces_of_a_remesh_are_dropped():
     new_pos, new_face = _without_degenerate_faces(bad_pos, bad_face)
     np.testing.assert_array_equal(new_pos, pos)
     np.testing.assert_array_equal(new_face, face)
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.int16, torch.int32, torch.long])
+def test_face_dtype_kept_only_where_it_numbers_every_new_vertex(dtype):
+    """162-vertex icosphere faces fit uint8; the 600-vertex remesh does not, so
+    its faces become int64 instead of wrapping past 255."""
+    pos, face = primitives.icosphere(2)
+    data = Data(pos=torch.tensor(pos, dtype=torch.float32), face=torch.tensor(face.T, dtype=dtype))
+    out = RemeshTransform(num_vertices=600)(data)
+    assert out.num_nodes > 256
+    assert out.face.dtype == (torch.long if dtype == torch.uint8 else dtype)
+    assert int(out.face.max()) == out.num_nodes - 1
+    assert torch.unique(out.face).numel() == out.num_nodes
+
+
+def test_non_finite_positions_are_named_not_taken_for_zero_area():
+    pos, face = primitives.icosphere(2)
+    pos = pos.copy()
+    pos[7, 1] = np.nan
+    with pytest.raises(ValueError, match=r"non-finite coordinates \(NaN or inf\) at 1 vertex\(es\), 0-based numbers \[7\]"):
+        RemeshTransform(num_vertices=600)(Data(pos=torch.tensor(pos), face=torch.tensor(face.T)))

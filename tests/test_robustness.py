@@ -122,6 +122,17 @@ def test_float_faces_raise_type_error_with_hint():
         albo_operators(pos, face.astype(np.float64) + 0.5)
 
 
+def test_a_tetrahedron_given_as_f_by_3_is_not_called_quads():
+    """A [4, 3] face array is 4 triangles in the wrong layout far more often than
+    3 quads: the hint says [F, 3] first."""
+    data = as_data(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]),
+                   np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]))
+    data.face = data.face.t().contiguous()
+    with pytest.raises(ValueError, match=r"got \[4, 3\]\); it looks like \[F, 3\]: use "
+                                         r"data\.face\.t\(\).*unless these are 3 quads"):
+        ALBOTransform(num_angles=4)(data)
+
+
 def test_quads_and_transposed_faces_raise_with_hints():
     pos, face = bumpy(1)
     quads = np.concatenate([face, face[:, :1]], axis=1)

@@ -77,6 +77,10 @@ def _as_mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
     face = np.ascontiguousarray(np.asarray(face, dtype=np.int64))
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos must be [N, 3] (got {list(pos.shape)})")
+    if not np.isfinite(pos).all():
+        bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
+        raise ValueError(f"pos holds non-finite coordinates (NaN or inf) at {bad.size} "
+                         f"vertex(es), 0-based numbers {bad[:5].tolist()}")
     if face.ndim != 2 or face.shape[1] != 3:
         raise ValueError(f"face must be [F, 3] (got {list(face.shape)})")
     if len(face) and (face.min() < 0 or face.max() >= len(pos)):

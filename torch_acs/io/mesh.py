@@ -19,6 +19,7 @@ usual format of scans and printed parts, was added later in the same way.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Callable, Dict, Optional, Tuple
 
@@ -44,7 +45,8 @@ MESH_EXTENSIONS = tuple(READERS)
 
 
 def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = 'quads',
-              degenerate: str = 'error', format: Optional[str] = None) -> Data:
+              degenerate: str = 'error', format: Optional[str] = None,
+              dtype: torch.dtype = torch.float32) -> Data:
     r"""Read a triangle mesh from an ``.off``, ``.obj``, ``.ply`` or ``.stl`` file.
 
     Vertices keep their order in the file (nothing is merged or dropped), so
@@ -84,9 +86,17 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
         degenerate (str): ``'error'`` or ``'drop'``. (default: ``'error'``)
         format (str, optional): ``'off'``, ``'obj'``, ``'ply'`` or ``'stl'`` to
             override the extension.
+        dtype (torch.dtype): ``torch.float32`` or ``torch.float64``, the dtype
+            of ``pos``. Coordinates are parsed in float64; float32 keeps about
+            7 significant digits, so a scan far from the origin (georeferenced
+            coordinates in metres, say) loses its detail: when float32
+            rounding moves a vertex by more than :data:`FLOAT32_ROUNDING`
+            of the bounding-box diagonal a
+            :class:`~torch_acs.geometry.validation.MeshWarning` says so and
+            names ``dtype=torch.float64``. (default: ``torch.float32``)
 
     Returns:
-        :class:`~torch_geometric.data.Data` with ``pos [N, 3]`` float32 and
+        :class:`~torch_geometric.data.Data` with ``pos [N, 3]`` of ``dtype`` and
         ``face [3, F]`` int64 (0-based).
 
     Raises:
@@ -98,6 +108,8 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
             no faces without ``allow_point_cloud``.
         FileNotFoundError: when ``path`` does not exist.
     """
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f'dtype must be torch.float32 or torch.float64, got {dtype}')
     path = Path(path).expanduser()
     suffix = ('.' + format.lower().lstrip('.')) if format is not None else path.suffix.lower()
     if suffix not in READERS:
@@ -106,7 +118,9 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
     if not path.is_file():
         raise FileNotFoundError(f'{path}: no such mesh file')
     pos, sizes, flat = READERS[suffix](path)
-    pos = _float32_positions(path, check_positions(path, pos))
+    pos = check_positions(path, pos)
+    if dtype == torch.float32:
+        pos = _float32_positions(path, pos)
     if len(pos) == 0:
         raise MeshFormatError(path, 'no vertices')
     face = polygons_to_triangles(path, sizes, flat, len(pos), polygons, degenerate)
@@ -118,10 +132,16 @@ def read_mesh(path: PathLike, allow_point_cloud: bool = False, polygons: str = '
                 face=torch.from_numpy(np.ascontiguousarray(face.T, dtype=np.int64)))
 
 
+#: Largest float32 rounding of a vertex, as a fraction of the bounding-box
+#: diagonal, that :func:`read_mesh` takes without a warning. A body at the
+#: origin rounds by about 3e-8 of its size; one 10 km from it (in metres) by 1e-4.
+FLOAT32_ROUNDING = 1e-5
+
+
 def _float32_positions(path: PathLike, pos: np.ndarray) -> np.ndarray:
     """``pos`` as float32; a coordinate beyond the float32 range (``|x| >
     3.4e38``, which would become ``inf``) is a :class:`MeshFormatError` naming
-    the vertices."""
+    the vertices, a rounding above :data:`FLOAT32_ROUNDING` a warning."""
     with np.errstate(over='ignore'):
         out = pos.astype(np.float32)
     bad = ~np.isfinite(out).all(axis=1)
@@ -129,5 +149,18 @@ def _float32_positions(path: PathLike, pos: np.ndarray) -> np.ndarray:
         rows = np.flatnonzero(bad)
         raise MeshFormatError(path, f'{rows.size} vertex(es) with coordinates beyond the float32 '
                               f'range of read_mesh\'s pos (|x| > {np.finfo(np.float32).max:.4g}), '
-                              f'0-based vertex numbers {_first(rows)}')
+                              f'0-based vertex numbers {_first(rows)}; pass dtype=torch.float64')
+    if len(pos):
+        moved = float(np.abs(out.astype(np.float64) - pos).max())
+        diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+        if moved > FLOAT32_ROUNDING * diagonal:
+            from torch_acs.geometry.validation import MeshWarning
+            from torch_acs.utils.files import caller_stacklevel
+
+            warnings.warn(f'{path}: float32 rounds the coordinates by up to {moved:.3g} '
+                          f'({moved / diagonal if diagonal > 0 else float("inf"):.2g} of the '
+                          f'bounding-box diagonal {diagonal:.4g}): the mesh lies far from the '
+                          f'origin for its size; read it with dtype=torch.float64 (or move it '
+                          f'to the origin first)', MeshWarning,
+                          stacklevel=caller_stacklevel())
     return out

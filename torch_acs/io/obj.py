@@ -15,11 +15,15 @@ fewer than 3 coordinates, an index that is not a number).
 """
 from __future__ import annotations
 
+import re
 from typing import Tuple
 
 import numpy as np
 
 from torch_acs.io.common import MAX_INDEX, MeshFormatError, PathLike, split_lines, strip_bom
+
+#: A face entry's vertex index: an optional sign and ASCII digits only.
+_INDEX = re.compile(r'[+-]?[0-9]+')
 
 
 def read_obj_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,6 +50,8 @@ def read_obj_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarra
             for entry in words[1:]:
                 head = entry.split('/', 1)[0]
                 try:
+                    if not _INDEX.fullmatch(head):  # int() also takes '1_0', ' 1', Arabic digits
+                        raise ValueError(head)
                     index = int(head)
                 except ValueError:
                     raise MeshFormatError(path, f'line {number}: face entry {entry!r} has no '

@@ -215,6 +215,20 @@ def _read_ascii(buffer: bytes, elements, path) -> Dict[str, Dict[str, object]]:
     return out
 
 
+def _check_whole_numbers(path: PathLike, polys, key: str) -> None:
+    """Vertex indices stored as floats (a list of ``float``, which some
+    exporters write) must be whole numbers; casting ``2.7`` to ``2`` would
+    silently connect another vertex."""
+    values = (polys.ravel() if isinstance(polys, np.ndarray)
+              else np.fromiter((v for p in polys for v in p), dtype=np.float64))
+    values = values.astype(np.float64)
+    bad = ~np.isfinite(values) | (values != np.round(values))
+    if bad.any():
+        raise PLYError(path, f"the 'face' element's {key!r} is a list of floats holding "
+                             f"{int(bad.sum())} vertex index(es) that are not whole numbers, "
+                             f"e.g. {float(values[bad][0])!r}")
+
+
 def read_ply_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(pos [N, 3] float64, sizes [F], flat [sum(sizes)])``: the vertices and
     the faces as polygon sizes and concatenated 0-based indices."""
@@ -238,6 +252,8 @@ def read_ply_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarra
             raise PLYError(path, "face element has no list property of vertex indices")
         key = next((n for n in ("vertex_indices", "vertex_index") if n in names), names[0])
         polys = data["face"][key]
+        if next(p for p in face_props if p.name == key).kind.startswith("f"):
+            _check_whole_numbers(path, polys, key)
         if isinstance(polys, np.ndarray):  # [F, k] from the one-length path
             sizes = np.full(polys.shape[0], polys.shape[1], dtype=np.int64)
             flat = polys.astype(np.int64).ravel()

@@ -191,7 +191,7 @@ def connectivity_signature(face: Tensor, num_nodes: int) -> Dict[str, Any]:
 def _read(path: MeshLike) -> Data:
     from torch_acs.io import read_mesh
 
-    return read_mesh(path)
+    return read_mesh(path, dtype=torch.float64)  # far-off scans are centred in float64
 
 
 #: Holes longer than this many sqrt(area) mean a partial scan (warned about).

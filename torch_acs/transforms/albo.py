@@ -13,6 +13,7 @@ from ..geometry.albo import albo_operators, check_albo_parameters
 from ..geometry.mesh import face_areas
 from ..geometry.validation import MeshWarning, degenerate_faces, normalize_scale, unit_roundoff
 from ..utils.files import read_cached_arrays, write_cached_arrays
+from .mesh_data import checked_mesh_tensors
 
 
 class ALBOTransform(BaseTransform):
@@ -143,7 +144,7 @@ class ALBOTransform(BaseTransform):
                              "graphs; λ* and the operators are per mesh: apply the transform "
                              "to each graph (e.g. as the dataset's pre_transform) or to a "
                              "Batch made by Batch.from_data_list / DataLoader")
-        pos, face = self._check_data(data)
+        pos, face = checked_mesh_tensors(data, "ALBOTransform", "ALBO")
         if pos.requires_grad:
             raise ValueError("data.pos requires grad, but ALBOTransform's operators are "
                              "computed in NumPy and are not differentiable with respect to "
@@ -187,46 +188,6 @@ class ALBOTransform(BaseTransform):
             batch._slice_dict[key] = parts._slice_dict[key]
             batch._inc_dict[key] = parts._inc_dict[key]
         return batch
-
-    @staticmethod
-    def _check_data(data: Data):
-        """``(pos, face)`` after checks of presence, type, dtype and shape.
-
-        Content checks (NaN/inf, index range, repeated vertices) and repairs
-        are :func:`torch_acs.geometry.albo_operators`'s; see
-        ``docs/robustness.md``.
-        """
-        pos, face = getattr(data, "pos", None), getattr(data, "face", None)
-        missing = [name for name, value in (("pos", pos), ("face", face)) if value is None]
-        if missing:
-            raise ValueError(f"ALBOTransform needs a triangle mesh: data.pos [N, 3] and "
-                             f"data.face [3, F] (missing: "
-                             f"{', '.join('data.' + m for m in missing)}); a point cloud or a "
-                             f"graph without triangles has no ALBO: mesh it first")
-        for name, value in (("pos", pos), ("face", face)):
-            if not isinstance(value, torch.Tensor):
-                raise TypeError(f"data.{name} must be a torch.Tensor (got {type(value).__name__})")
-        if not pos.is_floating_point() or pos.is_complex():
-            raise TypeError(f"data.pos must be a floating point tensor (got {pos.dtype})")
-        if pos.dim() != 2 or pos.size(1) != 3:
-            raise ValueError(f"data.pos must have shape [N, 3] (got {list(pos.shape)})")
-        if face.is_floating_point() or face.is_complex() or face.dtype == torch.bool:
-            raise TypeError(f"data.face must be an integer tensor of vertex indices "
-                            f"(got {face.dtype}); cast with data.face.long()")
-        if face.numel() == 0:
-            raise ValueError(f"ALBOTransform needs a triangle mesh, but data.face is empty "
-                             f"(shape {list(face.shape)}); a point cloud has no ALBO: mesh it "
-                             f"first (e.g. surface reconstruction) instead of computing "
-                             f"all-zero operators")
-        if face.dim() != 2 or face.size(0) != 3:
-            hint = ""
-            if face.dim() == 2 and face.size(0) == 4:
-                hint = "; these look like quads: triangulate them first"
-            elif face.dim() == 2 and face.size(1) == 3:
-                hint = "; it looks like [F, 3]: use data.face.t() (PyG's data.face is [3, F])"
-            raise ValueError(f"data.face must have shape [3, F] with triangles "
-                             f"(got {list(face.shape)}){hint}")
-        return pos, face
 
     def _compute(self, pos, face, roundoff):
         op = albo_operators(pos, face, self.alpha, self.num_angles,

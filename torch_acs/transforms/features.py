@@ -13,6 +13,8 @@ from ..geometry.descriptors import (component_eigenpairs, default_hks_times,
                                     default_wks_energies, heat_kernel_signature,
                                     laplacian_eigenpairs, normalized_xyz, vertex_components,
                                     wave_kernel_signature)
+from ..geometry.validation import check_mesh
+from .mesh_data import checked_mesh_tensors
 
 __all__ = ["SpectralFeatures"]
 
@@ -83,6 +85,7 @@ class SpectralFeatures(BaseTransform):
 
     def compute(self, pos: np.ndarray, face: np.ndarray) -> np.ndarray:
         """The features of ``(pos [N, 3], face [F, 3])`` (numpy), ``[N, C]`` float64."""
+        pos, face = check_mesh(pos, face)
         spectral = [f for f in self.features if f != "xyz"]
         values = {}
         if spectral:
@@ -112,9 +115,7 @@ class SpectralFeatures(BaseTransform):
         return out
 
     def forward(self, data: Data) -> Data:
-        pos, face = getattr(data, "pos", None), getattr(data, "face", None)
-        if pos is None or face is None:
-            raise ValueError("SpectralFeatures needs data.pos [N, 3] and data.face [3, F]")
+        pos, face = checked_mesh_tensors(data, "SpectralFeatures", "Laplacian spectrum")
         x = self.compute(pos.detach().cpu().numpy().astype(np.float64),
                          face.detach().cpu().numpy().T.astype(np.int64))
         x = torch.from_numpy(x).to(torch.float32)

@@ -37,7 +37,8 @@ class RemeshTransform(BaseTransform):
     Writes:
 
     * :obj:`data.pos` :math:`[N', 3]`, :obj:`data.face` :math:`[3, F']` (the
-      remesh; dtypes of the input kept);
+      remesh; the input's dtypes kept, except that ``face`` becomes int64 when
+      its integer type cannot number the new vertices);
     * :obj:`data.y` :math:`[N']` (only if the input had a per-vertex
       :obj:`y`): the label of each new vertex's closest point on the input
       surface, taken from the corner with the largest barycentric coordinate
@@ -182,7 +183,10 @@ class RemeshTransform(BaseTransform):
             data.orig_bary = torch.from_numpy(bary).to(torch.float32)
             data.orig_num_nodes = num_nodes
         data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
-        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_t.dtype)
+        face_dtype = face_t.dtype
+        if len(new_pos) - 1 > torch.iinfo(face_dtype).max:  # e.g. uint8 faces, 600 vertices
+            face_dtype = torch.long
+        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_dtype)
         for key in MESH_FIELDS:
             if key in data:  # stale: they described the old vertices and faces
                 del data[key]

@@ -173,7 +173,7 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
 _LIBRARY_PACKAGES = ('torch_acs', 'torch_geometric', 'torch')
 
 
-def _outside_package_stacklevel() -> int:
+def caller_stacklevel() -> int:
     """The ``stacklevel`` that makes a ``warnings.warn`` in the caller of this
     function name the first frame outside :data:`_LIBRARY_PACKAGES` (the
     user's line), however deep inside them the warning is raised."""
@@ -201,7 +201,7 @@ def read_cache_file(path: Path, load: Callable[[Path], _T], what: str,
     except Exception as error:  # noqa: BLE001 - any failure means "recompute"
         warnings.warn(f'cache file {path} is unreadable or invalid ({type(error).__name__}: '
                       f'{error}); computing the {what} again', category,
-                      stacklevel=_outside_package_stacklevel())
+                      stacklevel=caller_stacklevel())
         return None
 
 
@@ -213,7 +213,7 @@ def write_cache_file(path: Path, write: Callable[[BinaryIO], None], what: str,
         atomic_write(Path(path), write)
     except OSError as error:
         warnings.warn(f'could not write the cache file {path} ({error}); the {what} is used '
-                      f'without being cached', category, stacklevel=_outside_package_stacklevel())
+                      f'without being cached', category, stacklevel=caller_stacklevel())
 
 
 def read_cached_arrays(path: Path, names: tuple, check: Callable[..., None], what: str,
