@@ -64,7 +64,7 @@ def test_anisotropy_differs_between_angles():
     assert rel > 0.05
 
 
-@pytest.mark.parametrize("directions", ["robust", "released"])
+@pytest.mark.parametrize("directions", ["robust", "released", "tangent"])
 def test_rigid_motion_and_scale_invariance(directions):
     pos, face = bumpy_sphere(2)
     rng = np.random.default_rng(1)
@@ -135,6 +135,62 @@ def test_prolate_spheroid_directions():
     dirs = principal_directions(pos, face, 10, "robust")
     err = angle_deg(dirs.u_max[away_from_poles], parallel[away_from_poles])
     assert err.max() < 3.0
+
+
+def test_tangent_rule_is_invariant_where_the_3d_rules_are_not():
+    """A coarse ellipsoid of revolution: near its poles the smoothed tensor's strong
+    axis leans towards the normal; the 3-D rules then take u_min ~ n with full
+    confidence and their operator follows round-off (scaling, rotation, vertex
+    order); the tangent-plane rule is exact to round-off."""
+    pos, face = primitives.ellipsoid(num_lat=16, num_lon=32)
+    rot = random_rotation(np.random.default_rng(2))
+    perm = np.random.default_rng(3).permutation(len(pos))
+    inv = np.argsort(perm)
+
+    def largest_change(directions):
+        base = albo_operators(pos, face, directions=directions)
+        dense = dense_operators(base.index, base.weight, len(pos))
+        changes = []
+        for moved, moved_face in ((pos * 1e-3, face), (pos @ rot.T, face)):
+            other = albo_operators(moved, moved_face, directions=directions)
+            changes.append(np.abs(dense_operators(other.index, other.weight, len(pos))
+                                  - dense).max())
+        other = albo_operators(pos[perm], inv[face], directions=directions)
+        relabelled = dense_operators(other.index, other.weight, len(pos))
+        changes.append(np.abs(relabelled - dense[:, perm][:, :, perm]).max())
+        return max(changes)
+
+    assert largest_change("tangent") < 1e-8  # measured 1e-9 (the poles: near-umbilic ramps)
+    for directions in ("robust", "released"):
+        assert largest_change(directions) > 0.05, directions
+    tangent = principal_directions(pos, face, 10, "tangent")
+    robust = principal_directions(pos, face, 10, "robust")
+    from torch_acs.geometry.mesh import vertex_normals
+
+    n = vertex_normals(pos, face, weighting="uniform")
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    assert np.abs(np.einsum("nd,nd->n", tangent.u_min, n)).max() < 1e-12  # in the plane
+    assert np.abs(np.einsum("nd,nd->n", robust.u_min, n)).max() > 0.9  # nearly the normal
+
+
+def test_tangent_rule_agrees_with_the_analytic_directions():
+    """Torus (tube and ring directions) and prolate spheroid (parallels), as the
+    robust rule, with both directions in the tangent plane and orthogonal."""
+    pos, face = primitives.torus(80, 40)
+    u, v = np.meshgrid(np.arange(80) * 2 * np.pi / 80, np.arange(40) * 2 * np.pi / 40,
+                       indexing="ij")
+    u, v = u.ravel(), v.ravel()
+    around_tube = np.stack([-np.sin(v) * np.cos(u), -np.sin(v) * np.sin(u), np.cos(v)], 1)
+    dirs = principal_directions(pos, face, 10, "tangent")
+    assert angle_deg(dirs.u_max, around_tube).max() < 2.0
+    assert np.abs(np.einsum("nd,nd->n", dirs.u_max, dirs.u_min)).max() < 1e-9
+    robust = principal_directions(pos, face, 10, "robust")
+    np.testing.assert_allclose(dirs.k_max, robust.k_max, rtol=1e-3, atol=1e-6)
+    pos, face = primitives.ellipsoid((1.0, 1.0, 2.0), 40, 80)
+    parallel = np.stack([-pos[:, 1], pos[:, 0], np.zeros(len(pos))], 1)
+    away_from_poles = np.abs(pos[:, 2]) < 1.6
+    dirs = principal_directions(pos, face, 10, "tangent")
+    assert angle_deg(dirs.u_max[away_from_poles], parallel[away_from_poles]).max() < 3.0
 
 
 def test_concave_regions_swap_directions():
@@ -299,7 +355,7 @@ def test_faust_reference_figures(faust0):
 def test_faust_rotation_invariance(faust0):
     pos, face = faust0
     rot = random_rotation(np.random.default_rng(5))
-    for directions in ("robust", "released"):
+    for directions in ("robust", "released", "tangent"):
         a = albo_operators(pos, face, directions=directions)
         b = albo_operators(pos @ rot.T + 0.3, face, directions=directions)
         rel = np.abs(a.weight - b.weight).sum() / np.abs(a.weight).sum()

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Iterable, Mapping, Optional
 
+from torch_acs.geometry.curvature import DIRECTIONS
 from torch_acs.utils.machine import available_cores
 
 __all__ = ["RunConfig", "resume_policy", "available_cores", "INPUTS", "SPECTRAL_INPUTS",
@@ -116,7 +117,7 @@ class RunConfig:
     num_angles: int = _f(8, "ALBO angles H")
     alpha: float = _f(10.0, "ALBO anisotropy")
     curvature_smoothing: int = _f(10, "1-ring smoothing passes of the curvature tensor")
-    directions: str = _f("robust", "principal-direction rule", choices=("robust", "released"))
+    directions: str = _f("robust", "principal-direction rule", choices=DIRECTIONS)
     # architecture
     hidden: int = _f(64, "convolution width")
     layers: int = _f(6, "number of convolutions")

@@ -448,7 +448,7 @@ def albo_operators(pos: np.ndarray, face: np.ndarray, alpha: float = 10.0,
             finite ``alpha > -1`` gives a positive definite conductivity.
         num_angles: ``H``; angles ``h pi / H``.
         curvature_smoothing: 1-ring averaging passes of the curvature tensor.
-        directions: ``'robust'`` or ``'released'`` (see
+        directions: ``'robust'``, ``'released'`` or ``'tangent'`` (see
             :func:`torch_acs.geometry.principal_directions`).
         theta: optional ``[H]`` angles overriding ``h pi / num_angles``.
         roundoff: unit roundoff of the coordinates as measured (default: that

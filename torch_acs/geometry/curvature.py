@@ -16,7 +16,7 @@ from .mesh import (cross3, directed_pattern, mesh_edges, nonzero3, norm3, patter
                    signed_dihedral_angles, sym3_eigh_lower, vertex_normals, SYM3_LOWER)
 from .validation import check_mesh, clean_mesh, log_ramp, normalize_scale, positions_roundoff
 
-DIRECTIONS = ("robust", "released")
+DIRECTIONS = ("robust", "released", "tangent")
 
 
 class PrincipalDirections(NamedTuple):
@@ -103,16 +103,33 @@ def principal_directions(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
                          topology=None, pattern=None) -> PrincipalDirections:
     """Principal directions per vertex.
 
-    Both rules take ``u_min`` as the eigenvector of the tensor's eigenvalue of
-    largest magnitude (the tensor's strong axis runs along the edges that bend,
-    i.e. along the direction of least curvature).
+    ``directions='robust'`` and ``'released'`` take ``u_min`` as the
+    eigenvector of the tensor's eigenvalue of largest magnitude (the tensor's
+    strong axis runs along the edges that bend, i.e. along the direction of
+    least curvature). ``'robust'``: ``u_max = n_v x u_min`` with the vertex
+    normal ``n_v``; the curvature along each direction is a Rayleigh quotient
+    of the tensor, and the two are swapped where the signed curvatures are in
+    the other order. ``'released'``: the eigenvector of the middle eigenvalue
+    is ``u_max``, as in the ACSCNN release (ill-defined where one principal
+    curvature vanishes).
 
-    ``directions='robust'``: ``u_max = n_v x u_min`` with the vertex normal
-    ``n_v``; the curvature along each direction is a Rayleigh quotient of the
-    tensor, and the two are swapped where the signed curvatures are in the
-    other order. ``directions='released'``: the eigenvector of the middle
-    eigenvalue is ``u_max``, as in the ACSCNN release (ill-defined where one
-    principal curvature vanishes).
+    ``directions='tangent'``: the tensor is first restricted to the tangent
+    plane of ``n_v`` (a 2 x 2 eigenproblem in it), so ``u_min`` is its strong
+    tangent axis; the rest as ``'robust'``. The 3-D rules go wrong where the
+    smoothed tensor's strong axis leans towards the normal (the surface bends
+    strongly within the smoothing radius: fingertips, the poles of a coarse
+    ellipsoid): ``u_min`` is then nearly the normal, ``u_max = n_v x u_min`` is
+    decided by what little of ``u_min`` lies in the tangent plane, yet the two
+    Rayleigh quotients differ, so :func:`direction_confidence` trusts them.
+    Measured: on a 16 x 32 ellipsoid of revolution the 3-D rules' ALBO changes
+    by up to 0.35 when the mesh is scaled by 1e-3 and 0.37 when it is rotated
+    (the tangent rule: 2e-15 and 3e-15); on the FAUST registration ``tr_reg_000`` 322 of
+    6890 vertices have the 3-D ``u_min`` within 60 degrees of the normal, and
+    ``u_max`` of the two rules differs by a median 0.11 degrees, 4.3 at the 90th
+    percentile and more than 10 degrees at 364 vertices. ``'robust'`` stays
+    the default because every shipped weight and published number was made
+    with it (the shipped FAUST model given tangent-rule operators at test time:
+    mean error 0.0139 -> 0.0143 on six FAUST_r test shapes).
 
     Where the directions are undefined (flat or umbilic points, see
     :func:`direction_confidence`) they are still returned, but they are
@@ -123,6 +140,9 @@ def principal_directions(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
     if directions not in DIRECTIONS:
         raise ValueError(f"directions must be one of {DIRECTIONS}, got {directions!r}")
     pos, face, lower = _validated_tensor_lower(pos, face, smoothing, validate, topology, pattern)
+    if directions == "tangent":
+        u_max, u_min = _tangent_directions(lower, vertex_normals(pos, face, weighting="uniform"))
+        return _ordered(lower, u_max, u_min)
     evals, evecs = sym3_eigh_lower(lower)  # ascending, as np.linalg.eigh
     order = np.argsort(np.abs(evals), axis=1)  # ascending magnitude
     take = lambda k: np.take_along_axis(evecs, order[:, None, k:k + 1], axis=2)[:, :, 0]
@@ -134,14 +154,48 @@ def principal_directions(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
         u_max = cross3(normal, u_min)
         norm = norm3(u_max)
         u_max /= np.where(norm > 0, norm, 1.0)[:, None]
+    if directions == "robust":
+        return _ordered(lower, u_max, u_min)
     # A direction's curvature is the tensor's value across it, i.e. along the other one.
+    return PrincipalDirections(u_max, u_min, _quadratic_form(lower, u_min),
+                               _quadratic_form(lower, u_max))
+
+
+def _ordered(lower: np.ndarray, u_max: np.ndarray, u_min: np.ndarray) -> PrincipalDirections:
+    """Directions with their curvatures (a direction's curvature is the tensor's
+    value across it, i.e. along the other one), swapped where the signed
+    curvatures are in the other order."""
     k_of_umax = _quadratic_form(lower, u_min)
     k_of_umin = _quadratic_form(lower, u_max)
-    if directions == "robust":
-        swap = k_of_umax < k_of_umin
-        u_max[swap], u_min[swap] = u_min[swap].copy(), u_max[swap].copy()
-        k_of_umax[swap], k_of_umin[swap] = k_of_umin[swap], k_of_umax[swap]
+    swap = k_of_umax < k_of_umin
+    u_max[swap], u_min[swap] = u_min[swap].copy(), u_max[swap].copy()
+    k_of_umax[swap], k_of_umin[swap] = k_of_umin[swap], k_of_umax[swap]
     return PrincipalDirections(u_max, u_min, k_of_umax, k_of_umin)
+
+
+def _tangent_directions(lower: np.ndarray, normal: np.ndarray):
+    """``(u_max, u_min)``, ``[N, 3]`` each: ``u_min`` the eigenvector of the larger
+    magnitude of the tensor restricted to the plane normal to ``normal``,
+    ``u_max = n x u_min``; both zero where the normal is."""
+    length = norm3(normal)
+    n = normal / np.where(length > 0, length, 1.0)[:, None]
+    # Tangent basis (e1, e2): e1 = n x (the coordinate axis least aligned with n).
+    axis = np.zeros_like(n)
+    axis[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
+    e1 = cross3(n, axis)
+    e1 /= np.maximum(norm3(e1), 1e-300)[:, None]
+    e2 = cross3(n, e1)
+    a11, a22 = _quadratic_form(lower, e1), _quadratic_form(lower, e2)
+    a12 = 0.5 * (_quadratic_form(lower, e1 + e2) - a11 - a22)
+    # The 2 x 2 eigenvector at angle phi from e1 has the larger eigenvalue; the
+    # other (phi + pi/2) has the larger magnitude when the trace is negative.
+    phi = 0.5 * np.arctan2(2.0 * a12, a11 - a22) + np.where(a11 + a22 < 0, 0.5 * np.pi, 0.0)
+    u_min = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+    u_max = cross3(n, u_min)
+    undefined = length <= 0
+    u_min[undefined] = 0.0
+    u_max[undefined] = 0.0
+    return u_max, u_min
 
 
 #: Relative gap ``|k_max - k_min| / (|k_max| + |k_min|)``: at or below the first

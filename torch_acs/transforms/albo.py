@@ -83,8 +83,11 @@ class ALBOTransform(BaseTransform):
         curvature_smoothing (int, optional): 1-ring averaging passes applied to
             the curvature tensor. (default: :obj:`10`)
         directions (str, optional): :obj:`"robust"` (:math:`u_{max} = n \times
-            u_{min}`) or :obj:`"released"` (the middle eigenvector, as in the
-            ACSCNN release). (default: :obj:`"robust"`)
+            u_{min}`), :obj:`"released"` (the middle eigenvector, as in the
+            ACSCNN release) or :obj:`"tangent"` (the tensor restricted to the
+            tangent plane first: invariant where the other two lean on
+            round-off, see :func:`torch_acs.geometry.principal_directions`).
+            (default: :obj:`"robust"`, the rule of the shipped weights)
         cache_dir (str, optional): If set, operators are cached there as
             :obj:`.npz` files keyed by a hash of the mesh and of the
             hyperparameters. A file that cannot be read back or is not a
