@@ -175,7 +175,7 @@ def test_tangent_rule_is_invariant_where_the_3d_rules_are_not():
 
 def test_tangent_rule_agrees_with_the_analytic_directions():
     """Torus (tube and ring directions) and prolate spheroid (parallels), as the
-    robust rule, with both directions in the tangent plane and orthogonal."""
+    robust rule, both directions in the tangent plane of the vertex normal."""
     pos, face = primitives.torus(80, 40)
     u, v = np.meshgrid(np.arange(80) * 2 * np.pi / 80, np.arange(40) * 2 * np.pi / 40,
                        indexing="ij")
@@ -183,7 +183,12 @@ def test_tangent_rule_agrees_with_the_analytic_directions():
     around_tube = np.stack([-np.sin(v) * np.cos(u), -np.sin(v) * np.sin(u), np.cos(v)], 1)
     dirs = principal_directions(pos, face, 10, "tangent")
     assert angle_deg(dirs.u_max, around_tube).max() < 2.0
-    assert np.abs(np.einsum("nd,nd->n", dirs.u_max, dirs.u_min)).max() < 1e-9
+    from torch_acs.geometry.mesh import vertex_normals
+
+    n = vertex_normals(pos, face, weighting="uniform")
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    for u in (dirs.u_max, dirs.u_min):
+        assert np.abs(np.einsum("nd,nd->n", u, n)).max() < 1e-12
     robust = principal_directions(pos, face, 10, "robust")
     np.testing.assert_allclose(dirs.k_max, robust.k_max, rtol=1e-3, atol=1e-6)
     pos, face = primitives.ellipsoid((1.0, 1.0, 2.0), 40, 80)

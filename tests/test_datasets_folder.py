@@ -261,6 +261,11 @@ def test_read_options_reach_every_file_and_the_cache_key(tmp_path):
                                        read_options={'degenerate': 'drop'},
                                        processed_dir=tmp_path / 'cache')
     assert dropped.processed_path != plain.processed_path
+    wide = MeshCorrespondenceFolder(root, root / 'pyramid.obj', log=False,
+                                    read_options={'polygons': 'fan', 'dtype': torch.float64},
+                                    processed_dir=tmp_path / 'cache')
+    assert wide[0].pos.dtype == torch.float64 and wide.processed_path != fan.processed_path
+    np.testing.assert_array_equal(wide[0].pos.numpy(), pos)  # every digit of the file
     with pytest.raises(ValueError, match=r"unknown read_mesh arguments \['colour'\]"):
         MeshCorrespondenceFolder(root, root / 'pyramid.obj', read_options={'colour': 1})
 

@@ -168,6 +168,11 @@ def test_point_clouds_only_when_allowed(tmp_path):
         data = read_mesh(path, allow_point_cloud=True)
         assert data.face.shape == (3, 0) and data.face.dtype == torch.long
         np.testing.assert_array_equal(data.pos.numpy(), POS)
+    # one point has no size: float32 rounding 0.1 is not "far from the origin"
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        one = read_mesh(write(tmp_path, 'one.obj', 'v 0.1 0.2 0.3\n'), allow_point_cloud=True)
+    assert one.pos.shape == (1, 3)
 
 
 # ------------------------------------------------------------------------------ OBJ
@@ -210,6 +215,22 @@ def test_obj_errors(tmp_path):
     raises_for(write(tmp_path, 'underscore.obj', verts + 'f 1_0 2 3\n'), "face entry '1_0'")
     raises_for(write(tmp_path, 'arabic.obj', verts + 'f \u0661 2 3\n'), "face entry '\u0661'")
     check(read_mesh(write(tmp_path, 'plus.obj', verts + 'f +1 2 3\n')), POS, [[0, 1, 2]])
+    # and float() would read these coordinates as 10 and 1
+    raises_for(write(tmp_path, 'v_underscore.obj', 'v 1_0 0 0\n' + verts + 'f 2 3 4\n'),
+               "line 1: vertex: '1_0' is not a plain ASCII number")
+    raises_for(write(tmp_path, 'v_arabic.obj', 'v 0 \u0661 0\n' + verts + 'f 2 3 4\n'),
+               "line 1: vertex: '\u0661' is not a plain ASCII number")
+
+
+def test_off_and_ply_numbers_grouped_with_underscores_are_refused(tmp_path):
+    # int('1_0') and numpy's parsers read 10: in a mesh file that is another vertex
+    off = 'OFF\n5 4 0\n' + vertex_lines() + '3 0 1 4\n3 1_0 2 4\n3 2 3 4\n3 3 0 4\n'
+    raises_for(write(tmp_path, 'u.off', off), "data line 9: '1_0' is not a plain ASCII number")
+    header = ply_header('ascii', ['float x', 'float y', 'float z'],
+                        ['list uchar int vertex_indices'])
+    body = vertex_lines().replace('0.5', '0_5', 1) + ''.join(f'3 {a} {b} {c}\n' for a, b, c in TRIS)
+    raises_for(write(tmp_path, 'u.ply', header + body.encode()),
+               "ASCII data: '0_5' is not a plain ASCII number")
 
 
 def test_obj_byte_order_mark(tmp_path):

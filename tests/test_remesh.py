@@ -433,5 +433,19 @@ def test_non_finite_positions_are_named_not_taken_for_zero_area():
     pos, face = primitives.icosphere(2)
     pos = pos.copy()
     pos[7, 1] = np.nan
-    with pytest.raises(ValueError, match=r"non-finite coordinates \(NaN or inf\) at 1 vertex\(es\), 0-based numbers \[7\]"):
+    with pytest.raises(ValueError, match=r"pos has NaN or infinite coordinates at 1 vertices: \[7\]"):
         RemeshTransform(num_vertices=600)(Data(pos=torch.tensor(pos), face=torch.tensor(face.T)))
+
+
+def test_float_faces_are_refused_before_any_work():
+    """Float face indices: a clear TypeError from every mesh transform (the remesh
+    transform used to remesh first and then fail in torch.iinfo)."""
+    from torch_acs.transforms import SHOTTransform
+    from torch_acs.transforms.scan import SimulatedScan
+
+    pos, face = primitives.icosphere(2)
+    data = Data(pos=torch.tensor(pos), face=torch.tensor(face.T, dtype=torch.float32))
+    for transform in (RemeshTransform(num_vertices=600), SimulatedScan(2, seed=0),
+                      SHOTTransform()):
+        with pytest.raises(TypeError, match=r"data\.face must be an integer tensor"):
+            transform(data.clone())

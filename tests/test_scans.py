@@ -191,7 +191,7 @@ def test_simulated_scans_are_seeded_and_checked(body):
     assert "max_hole_perimeter=inf" in repr(a) and "num_views=2" in repr(a)
     with pytest.raises(ValueError, match="num_views"):
         SimulatedScan(0)
-    with pytest.raises(ValueError, match="non-empty data.face"):
+    with pytest.raises(ValueError, match="SimulatedScan needs a triangle mesh, but data.face is empty"):
         SimulatedScan(1)(Data(pos=body.pos, face=torch.zeros(3, 0, dtype=torch.long)))
     inward = Data(pos=body.pos, face=body.face.flip(0))
     with pytest.raises(ValueError, match="wound inward"):

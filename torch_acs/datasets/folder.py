@@ -25,7 +25,7 @@ MISSING_LABELS = ('error', 'identity')
 #: The arguments of :func:`~torch_acs.io.read_mesh` a folder dataset passes on: how
 #: polygons become triangles and what happens to degenerate faces (vertices, and so
 #: labels, stay as in the file either way).
-READ_OPTIONS = frozenset({'polygons', 'degenerate'})
+READ_OPTIONS = frozenset({'polygons', 'degenerate', 'dtype'})
 #: A label in a text label file: ASCII digits with an optional sign, nothing else
 #: (no ``_`` separators, no other scripts' digits, which Python's ``int`` accepts).
 LABEL_TOKEN = re.compile(r'[+-]?[0-9]+')
@@ -167,7 +167,8 @@ class MeshCorrespondenceFolder(CorrespondenceDataset):
         read_options (dict, optional): Keyword arguments of
             :func:`~torch_acs.io.read_mesh` for every mesh file and a reference
             file, e.g. ``{'polygons': 'fan'}`` for polygons of more than four
-            sides or ``{'degenerate': 'drop'}``; part of the cache key.
+            sides, ``{'degenerate': 'drop'}`` or ``{'dtype': torch.float64}``
+            for scans far from the origin; part of the cache key.
         transform, pre_transform, pre_filter, force_reload, processed_dir,
         log: As for :class:`~torch_acs.datasets.FAUST`.  The cache key also
             covers the reference geometry and a digest of the contents of

@@ -122,9 +122,9 @@ def principal_directions(pos: np.ndarray, face: np.ndarray, smoothing: int = 10,
     decided by what little of ``u_min`` lies in the tangent plane, yet the two
     Rayleigh quotients differ, so :func:`direction_confidence` trusts them.
     Measured: on a 16 x 32 ellipsoid of revolution the 3-D rules' ALBO changes
-    by up to 0.35 when the mesh is scaled by 1e-3 and 0.37 when it is rotated
-    (the tangent rule: 2e-15 and 3e-15); on the FAUST registration ``tr_reg_000`` 322 of
-    6890 vertices have the 3-D ``u_min`` within 60 degrees of the normal, and
+    by up to 0.35 when the mesh is scaled by 1e-3 and 0.36-0.38 when it is rotated
+    (the tangent rule: 1e-15 to 4e-15); on the FAUST registration ``tr_reg_000`` 322 of
+    6890 vertices have the robust rule's ``u_min`` within 60 degrees of the normal, and
     ``u_max`` of the two rules differs by a median 0.11 degrees, 4.3 at the 90th
     percentile and more than 10 degrees at 364 vertices. ``'robust'`` stays
     the default because every shipped weight and published number was made
@@ -174,9 +174,10 @@ def _ordered(lower: np.ndarray, u_max: np.ndarray, u_min: np.ndarray) -> Princip
 
 
 def _tangent_directions(lower: np.ndarray, normal: np.ndarray):
-    """``(u_max, u_min)``, ``[N, 3]`` each: ``u_min`` the eigenvector of the larger
-    magnitude of the tensor restricted to the plane normal to ``normal``,
-    ``u_max = n x u_min``; both zero where the normal is."""
+    """``(u_max, u_min)``, ``[N, 3]`` each, before ordering by curvature
+    (:func:`_ordered`): ``u_min`` the eigenvector of the larger eigenvalue of
+    the tensor restricted to the plane normal to ``normal``, ``u_max = n x
+    u_min``; both zero where the normal is."""
     length = norm3(normal)
     n = normal / np.where(length > 0, length, 1.0)[:, None]
     # Tangent basis (e1, e2): e1 = n x (the coordinate axis least aligned with n).
@@ -187,9 +188,8 @@ def _tangent_directions(lower: np.ndarray, normal: np.ndarray):
     e2 = cross3(n, e1)
     a11, a22 = _quadratic_form(lower, e1), _quadratic_form(lower, e2)
     a12 = 0.5 * (_quadratic_form(lower, e1 + e2) - a11 - a22)
-    # The 2 x 2 eigenvector at angle phi from e1 has the larger eigenvalue; the
-    # other (phi + pi/2) has the larger magnitude when the trace is negative.
-    phi = 0.5 * np.arctan2(2.0 * a12, a11 - a22) + np.where(a11 + a22 < 0, 0.5 * np.pi, 0.0)
+    # The 2 x 2 eigenvector at angle phi from e1 has the larger eigenvalue.
+    phi = 0.5 * np.arctan2(2.0 * a12, a11 - a22)
     u_min = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
     u_max = cross3(n, u_min)
     undefined = length <= 0

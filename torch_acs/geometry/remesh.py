@@ -48,6 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import face_areas, mesh_edges
+from .validation import describe_indices
 
 __all__ = ["RemeshError", "REMESH_TIMEOUT", "REMESH_CACHE_VERSION", "isotropic_remesh",
            "resolution_edge_length", "closest_point_map", "closest_points",
@@ -79,8 +80,8 @@ def _as_mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"pos must be [N, 3] (got {list(pos.shape)})")
     if not np.isfinite(pos).all():
         bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
-        raise ValueError(f"pos holds non-finite coordinates (NaN or inf) at {bad.size} "
-                         f"vertex(es), 0-based numbers {bad[:5].tolist()}")
+        raise ValueError(f"pos has NaN or infinite coordinates at "
+                         f"{describe_indices(bad, 'vertices')}")
     if face.ndim != 2 or face.shape[1] != 3:
         raise ValueError(f"face must be [F, 3] (got {list(face.shape)})")
     if len(face) and (face.min() < 0 or face.max() >= len(pos)):

@@ -30,6 +30,20 @@ class MeshFormatError(ValueError):
         super().__init__(f'{self.path}: {problem}')
 
 
+def check_plain_numbers(path: PathLike, text, where: str, error=None) -> None:
+    """Every whitespace-separated token of ``text`` (str or bytes) must be
+    plain ASCII: Python's ``int`` and ``float`` (and numpy's parsers) also read
+    ``1_0`` as 10 and, in a str, Arabic-Indic ``\u0661`` as 1, which in a mesh file
+    would silently make another number. Raises ``error`` (default
+    :class:`MeshFormatError`) naming the token and ``where``."""
+    if isinstance(text, bytes):
+        text = text.decode('latin-1')
+    if '_' in text or not text.isascii():
+        bad = next(t for t in text.split() if '_' in t or not t.isascii())
+        raise (error or MeshFormatError)(path, f'{where}: {bad[:30]!r} is not a plain ASCII '
+                                         f'number')
+
+
 def strip_bom(raw: bytes) -> bytes:
     """``raw`` without a leading UTF-8 byte-order mark (if any)."""
     return raw[len(BOM):] if raw.startswith(BOM) else raw

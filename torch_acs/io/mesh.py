@@ -153,12 +153,12 @@ def _float32_positions(path: PathLike, pos: np.ndarray) -> np.ndarray:
     if len(pos):
         moved = float(np.abs(out.astype(np.float64) - pos).max())
         diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
-        if moved > FLOAT32_ROUNDING * diagonal:
+        if moved > FLOAT32_ROUNDING * diagonal and diagonal > 0:  # one point has no size
             from torch_acs.geometry.validation import MeshWarning
             from torch_acs.utils.files import caller_stacklevel
 
             warnings.warn(f'{path}: float32 rounds the coordinates by up to {moved:.3g} '
-                          f'({moved / diagonal if diagonal > 0 else float("inf"):.2g} of the '
+                          f'({moved / diagonal:.2g} of the '
                           f'bounding-box diagonal {diagonal:.4g}): the mesh lies far from the '
                           f'origin for its size; read it with dtype=torch.float64 (or move it '
                           f'to the origin first)', MeshWarning,

@@ -20,7 +20,8 @@ from typing import Tuple
 
 import numpy as np
 
-from torch_acs.io.common import MAX_INDEX, MeshFormatError, PathLike, split_lines, strip_bom
+from torch_acs.io.common import (MAX_INDEX, MeshFormatError, PathLike, check_plain_numbers,
+                                 split_lines, strip_bom)
 
 #: A face entry's vertex index: an optional sign and ASCII digits only.
 _INDEX = re.compile(r'[+-]?[0-9]+')
@@ -43,6 +44,7 @@ def read_obj_polygons(path: PathLike) -> Tuple[np.ndarray, np.ndarray, np.ndarra
             if len(words) < 4:
                 raise MeshFormatError(path, f'line {number}: vertex with fewer than 3 '
                                       f'coordinates (truncated file?)')
+            check_plain_numbers(path, ' '.join(words[1:4]), f'line {number}: vertex')
             vertices.append(words[1:4])
         elif tag == 'f':
             count = len(vertices)

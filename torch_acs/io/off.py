@@ -18,7 +18,8 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
-from torch_acs.io.common import MeshFormatError, PathLike, index_array, split_lines, strip_bom
+from torch_acs.io.common import (MeshFormatError, PathLike, check_plain_numbers, index_array,
+                                 split_lines, strip_bom)
 
 _KEYWORD = re.compile(r'^(ST)?(C)?(N)?(4)?(n)?OFF$')
 #: ``OFF`` run into the vertex count (``OFF4 2 0``), as in many ModelNet files.
@@ -38,6 +39,7 @@ def _data_lines(path: PathLike, raw: bytes) -> List[str]:
             raise MeshFormatError(path, f'not an ASCII OFF file (non-ASCII bytes outside '
                                   f'comments in data line {number + 1}; binary OFF is not '
                                   f'supported)')
+        check_plain_numbers(path, line, f'data line {number + 1}')
     return lines
 
 

@@ -17,8 +17,8 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
-from torch_acs.io.common import (MeshFormatError, PathLike, check_positions, index_array,
-                                 polygons_to_triangles)
+from torch_acs.io.common import (MeshFormatError, PathLike, check_plain_numbers, check_positions,
+                                 index_array, polygons_to_triangles)
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -174,6 +174,7 @@ def _binary_rows(buffer, offset, end, name, count, props, path):
 
 
 def _read_ascii(buffer: bytes, elements, path) -> Dict[str, Dict[str, object]]:
+    check_plain_numbers(path, buffer, "ASCII data", PLYError)
     tokens = buffer.split()
     pos, out = 0, {}
     for name, count, props in elements:

@@ -342,8 +342,10 @@ class CorrespondenceModel(torch.nn.Module):
                 _variant: int = 0) -> Data:
         """The network's input for ``mesh`` (a ``Data`` with ``pos [N, 3]`` and
         ``face [3, F]``, or a path to a mesh file read by
-        :func:`torch_acs.io.read_mesh` with its defaults; for other reading
-        options, e.g. ``polygons='fan'``, pass ``read_mesh(path, ...)``).
+        :func:`torch_acs.io.read_mesh` with ``dtype=torch.float64``, so that a
+        scan far from the origin keeps its detail, and otherwise its defaults;
+        for other reading options, e.g. ``polygons='fan'``, pass
+        ``read_mesh(path, ...)``).
 
         The pre-transform runs on the mesh's canonical representative
         (:func:`torch_acs.geometry.canonical.canonical_mesh`): vertices at one
@@ -743,7 +745,8 @@ class CorrespondenceModel(torch.nn.Module):
         like the reference's (the first passes of ``predict(orient=True)``), with
         the turn (radians) in its ``yaw``; the mesh itself (``yaw = 0``) when no
         start maps at least 10 vertices to the torso. The turn is found on the
-        canonical mesh (:meth:`prepare`), so seam copies of a vertex count once."""
+        canonical mesh (:meth:`prepare`), so seam copies of a vertex count once.
+        A path is read as in :meth:`prepare` (``pos`` float64)."""
         shape = mesh if isinstance(mesh, Data) else _read(mesh)
         yaw = self._oriented(self._canonical_shape(shape)[0], reference).yaw
         pos = shape.pos.detach().cpu()

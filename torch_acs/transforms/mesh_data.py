@@ -45,3 +45,10 @@ def checked_mesh_tensors(data: Data, who: str, needs: str) -> Tuple[Tensor, Tens
         raise ValueError(f"data.face must have shape [3, F] with triangles "
                          f"(got {list(face.shape)}){hint}")
     return pos, face
+
+
+def face_dtype_for(dtype: torch.dtype, num_nodes: int) -> torch.dtype:
+    """``dtype`` (the input's face dtype) where it can number ``num_nodes``
+    vertices, else int64: a transform that adds vertices must not wrap uint8
+    faces past 255."""
+    return dtype if num_nodes - 1 <= torch.iinfo(dtype).max else torch.long

@@ -14,6 +14,7 @@ from ..geometry.mesh import without_unused_vertices
 from ..geometry.validation import MeshWarning
 from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, closest_points,
                                isotropic_remesh, resolution_edge_length)
+from .mesh_data import checked_mesh_tensors, face_dtype_for
 
 __all__ = ["RemeshTransform", "to_original_vertices"]
 
@@ -153,11 +154,7 @@ class RemeshTransform(BaseTransform):
                                 cache_dir=self.cache_dir)
 
     def forward(self, data: Data) -> Data:
-        pos_t, face_t = getattr(data, "pos", None), getattr(data, "face", None)
-        if pos_t is None or face_t is None:
-            raise ValueError("RemeshTransform needs data.pos [N, 3] and data.face [3, F]")
-        if face_t.dim() != 2 or face_t.size(0) != 3:
-            raise ValueError(f"data.face must be [3, F] (got {list(face_t.shape)})")
+        pos_t, face_t = checked_mesh_tensors(data, "RemeshTransform", "surface to remesh")
         pos = pos_t.detach().cpu().numpy().astype(np.float64)
         face = face_t.detach().cpu().numpy().T.astype(np.int64)
         num_nodes = len(pos)
@@ -183,10 +180,8 @@ class RemeshTransform(BaseTransform):
             data.orig_bary = torch.from_numpy(bary).to(torch.float32)
             data.orig_num_nodes = num_nodes
         data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
-        face_dtype = face_t.dtype
-        if len(new_pos) - 1 > torch.iinfo(face_dtype).max:  # e.g. uint8 faces, 600 vertices
-            face_dtype = torch.long
-        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_dtype)
+        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(
+            face_dtype_for(face_t.dtype, len(new_pos)))
         for key in MESH_FIELDS:
             if key in data:  # stale: they described the old vertices and faces
                 del data[key]

@@ -12,6 +12,7 @@ from ..geometry.holes import repaired_surface
 from ..geometry.mesh import face_areas, without_unused_vertices
 from ..geometry.scans import scanned_faces, view_directions
 from .remesh import MESH_FIELDS
+from .mesh_data import checked_mesh_tensors, face_dtype_for
 
 __all__ = ["SimulatedScan"]
 
@@ -84,10 +85,7 @@ class SimulatedScan(BaseTransform):
         self._rng = np.random.default_rng(seed)
 
     def forward(self, data: Data) -> Data:
-        pos_t, face_t = getattr(data, "pos", None), getattr(data, "face", None)
-        if pos_t is None or face_t is None or face_t.numel() == 0:
-            raise ValueError("SimulatedScan needs a triangle mesh: data.pos [N, 3] and a "
-                             "non-empty data.face [3, F]")
+        pos_t, face_t = checked_mesh_tensors(data, "SimulatedScan", "surface to scan")
         pos = pos_t.detach().cpu().numpy().astype(np.float64)
         face = face_t.detach().cpu().numpy().T.astype(np.int64)
         root_area = float(np.sqrt(face_areas(pos, face).sum()))
@@ -119,7 +117,8 @@ class SimulatedScan(BaseTransform):
             labels[torch.from_numpy(index < 0)] = -1
             data.y = labels
         data.pos = torch.from_numpy(new_pos).to(pos_t.dtype)
-        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(face_t.dtype)
+        data.face = torch.from_numpy(np.ascontiguousarray(new_face.T)).to(
+            face_dtype_for(face_t.dtype, len(new_pos)))
         data.face_unlabelled = torch.from_numpy(out.capped.copy())
         return data
 

@@ -9,6 +9,7 @@ from torch_geometric.transforms import BaseTransform
 
 from ..geometry.mesh import face_areas, vertex_normals
 from ..geometry.shot import DEFAULT_RELATIVE_RADIUS, SHOT_DIM, shot_descriptors
+from .mesh_data import checked_mesh_tensors
 
 __all__ = ["SHOTTransform"]
 
@@ -70,9 +71,7 @@ class SHOTTransform(BaseTransform):
                                 min_neighbors=self.min_neighbors)
 
     def forward(self, data: Data) -> Data:
-        pos, face = getattr(data, "pos", None), getattr(data, "face", None)
-        if pos is None or face is None:
-            raise ValueError("SHOTTransform needs data.pos [N, 3] and data.face [3, F]")
+        pos, face = checked_mesh_tensors(data, "SHOTTransform", "vertex normals")
         x = self.compute(pos.detach().cpu().numpy().astype(np.float64),
                          face.detach().cpu().numpy().T.astype(np.int64))
         x = torch.from_numpy(x).to(device=pos.device, dtype=torch.float32)
