@@ -103,12 +103,17 @@ def test_vertex_relabelling_permutes_operator():
     np.testing.assert_allclose(b, a[:, perm][:, :, perm], atol=1e-12)
 
 
-def test_torus_directions():
+def torus_with_tube_directions():
+    """An 80 x 40 torus and, per vertex, the analytic direction around the tube."""
     pos, face = primitives.torus(80, 40)
     u, v = np.meshgrid(np.arange(80) * 2 * np.pi / 80, np.arange(40) * 2 * np.pi / 40,
                        indexing="ij")
     u, v = u.ravel(), v.ravel()
-    around_tube = np.stack([-np.sin(v) * np.cos(u), -np.sin(v) * np.sin(u), np.cos(v)], 1)
+    return pos, face, np.stack([-np.sin(v) * np.cos(u), -np.sin(v) * np.sin(u), np.cos(v)], 1)
+
+
+def test_torus_directions():
+    pos, face, around_tube = torus_with_tube_directions()
     robust = principal_directions(pos, face, 10, "robust")
     released = principal_directions(pos, face, 10, "released")
     err_robust = angle_deg(robust.u_max, around_tube)
@@ -176,11 +181,7 @@ def test_tangent_rule_is_invariant_where_the_3d_rules_are_not():
 def test_tangent_rule_agrees_with_the_analytic_directions():
     """Torus (tube and ring directions) and prolate spheroid (parallels), as the
     robust rule, both directions in the tangent plane of the vertex normal."""
-    pos, face = primitives.torus(80, 40)
-    u, v = np.meshgrid(np.arange(80) * 2 * np.pi / 80, np.arange(40) * 2 * np.pi / 40,
-                       indexing="ij")
-    u, v = u.ravel(), v.ravel()
-    around_tube = np.stack([-np.sin(v) * np.cos(u), -np.sin(v) * np.sin(u), np.cos(v)], 1)
+    pos, face, around_tube = torus_with_tube_directions()
     dirs = principal_directions(pos, face, 10, "tangent")
     assert angle_deg(dirs.u_max, around_tube).max() < 2.0
     from torch_acs.geometry.mesh import vertex_normals
