@@ -48,7 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import face_areas, mesh_edges
-from .validation import describe_indices
+from .validation import check_finite_positions
 
 __all__ = ["RemeshError", "REMESH_TIMEOUT", "REMESH_CACHE_VERSION", "isotropic_remesh",
            "resolution_edge_length", "closest_point_map", "closest_points",
@@ -78,10 +78,7 @@ def _as_mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
     face = np.ascontiguousarray(np.asarray(face, dtype=np.int64))
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos must be [N, 3] (got {list(pos.shape)})")
-    if not np.isfinite(pos).all():
-        bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
-        raise ValueError(f"pos has NaN or infinite coordinates at "
-                         f"{describe_indices(bad, 'vertices')}")
+    check_finite_positions(pos)
     if face.ndim != 2 or face.shape[1] != 3:
         raise ValueError(f"face must be [F, 3] (got {list(face.shape)})")
     if len(face) and (face.min() < 0 or face.max() >= len(pos)):

@@ -76,6 +76,15 @@ def _warn(message: str):
     warnings.warn(message, MeshWarning, stacklevel=4)
 
 
+def check_finite_positions(pos: np.ndarray) -> None:
+    """A ValueError naming the vertices of ``pos [N, 3]`` with NaN or infinite
+    coordinates, if any."""
+    bad = ~np.isfinite(pos).all(axis=1)
+    if bad.any():
+        raise ValueError(f"pos has NaN or infinite coordinates at "
+                         f"{describe_indices(np.flatnonzero(bad), 'vertices')}")
+
+
 def check_mesh(pos, face):
     """Validate ``pos [N, 3]`` and ``face [F, 3]``; return float64 / int64 copies.
 
@@ -97,10 +106,7 @@ def check_mesh(pos, face):
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos must have shape [N, 3] (got {list(pos.shape)})")
     pos = np.ascontiguousarray(pos, dtype=np.float64)
-    bad = ~np.isfinite(pos).all(axis=1)
-    if bad.any():
-        raise ValueError(f"pos has NaN or infinite coordinates at "
-                         f"{describe_indices(np.flatnonzero(bad), 'vertices')}")
+    check_finite_positions(pos)
 
     if face.ndim != 2 or face.shape[1] != 3:
         shape = list(face.shape)

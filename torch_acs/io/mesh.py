@@ -27,12 +27,14 @@ import numpy as np
 import torch
 from torch_geometric.data import Data
 
+from torch_acs.geometry.validation import MeshWarning
 from torch_acs.io.common import (MeshFormatError, PathLike, _first, check_positions,
                                  polygons_to_triangles)
 from torch_acs.io.obj import read_obj_polygons
 from torch_acs.io.off import read_off_polygons
 from torch_acs.io.ply import read_ply_polygons
 from torch_acs.io.stl import read_stl_polygons
+from torch_acs.utils.files import caller_stacklevel
 
 #: Readers by (lower-case) file extension.
 READERS: Dict[str, Callable[[PathLike], Tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
@@ -154,9 +156,6 @@ def _float32_positions(path: PathLike, pos: np.ndarray) -> np.ndarray:
         moved = float(np.abs(out.astype(np.float64) - pos).max())
         diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
         if moved > FLOAT32_ROUNDING * diagonal and diagonal > 0:  # one point has no size
-            from torch_acs.geometry.validation import MeshWarning
-            from torch_acs.utils.files import caller_stacklevel
-
             warnings.warn(f'{path}: float32 rounds the coordinates by up to {moved:.3g} '
                           f'({moved / diagonal:.2g} of the '
                           f'bounding-box diagonal {diagonal:.4g}): the mesh lies far from the '

@@ -168,8 +168,9 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
         raise
 
 
-#: Packages whose frames a cache warning skips to reach the user's line: ours,
-#: and those that call into ours (a PyG transform's ``__call__``, ``nn.Module``).
+#: Packages whose frames a warning (a cache's, ``read_mesh``'s) skips to reach the
+#: user's line: ours, and those that call into ours (a PyG transform's
+#: ``__call__``, ``nn.Module``).
 _LIBRARY_PACKAGES = ('torch_acs', 'torch_geometric', 'torch')
 
 
