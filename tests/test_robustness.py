@@ -11,6 +11,7 @@ from torch_geometric.data import Batch, Data
 from conftest import bumpy_sphere as bumpy, random_rotation
 from dense import cotangent_laplacian, dense_operators, isotropic_albo
 from torch_acs import ACSChebConv, ALBOTransform
+from torch_acs.transforms import SHOTTransform, SpectralFeatures
 from torch_acs.geometry import albo_operators, mesh_edges, primitives, signed_dihedral_angles
 from torch_acs.geometry import principal_directions, vertex_masses
 from torch_acs.geometry import albo as albo_module
@@ -826,6 +827,22 @@ def test_property_rigid_motion_and_scale_invariance(mesh, log_scale):
     b = albo_operators(moved, face, num_angles=3)
     np.testing.assert_array_equal(a.index, b.index)
     assert np.abs(a.weight - b.weight).max() < 1e-5
+
+
+@pytest.mark.parametrize("make", [lambda: SpectralFeatures(k=24, cat=True),
+                                  lambda: SHOTTransform(radius=0.5, relative=False, cat=True)])
+def test_feature_transforms_read_bfloat16_positions_as_their_values(make):
+    """NumPy has no bfloat16: the feature transforms read such positions as the
+    float64 numbers they stand for (once a TypeError from ``.numpy()``)."""
+    pos, face = bumpy(1)
+    low = as_data(pos, face)
+    low.pos = low.pos.to(torch.bfloat16)
+    low.x = torch.ones(low.num_nodes, 1, dtype=torch.bfloat16)
+    out = make()(low)
+    ref = make()(Data(pos=low.pos.double(), face=low.face))  # no data.x: features only
+    assert out.x.dtype == torch.float32 and out.x.shape == (low.num_nodes, ref.x.size(1) + 1)
+    torch.testing.assert_close(out.x[:, 1:], ref.x, rtol=0, atol=0)
+    assert torch.equal(out.x[:, 0], torch.ones(low.num_nodes))
 
 
 def test_faces_all_of_zero_area_are_refused():

@@ -235,12 +235,15 @@ def _read_cached_remesh(path: Path) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     def check(new_pos, new_face):
         if new_pos.dtype.kind != "f" or new_face.dtype.kind not in "iu":
             raise ValueError(f"dtypes {new_pos.dtype} / {new_face.dtype}")
-        _as_mesh(new_pos, new_face)
-        if not len(new_face) or not np.isfinite(new_pos).all():
-            raise ValueError("no faces" if not len(new_face) else "non-finite positions")
+        _as_mesh(new_pos, new_face)  # shapes, finite positions, index range
+        if not len(new_face):
+            raise ValueError("no faces")
 
     cached = read_cached_arrays(path, ("pos", "face"), check, "remesh", MeshWarning)
-    return None if cached is None else _as_mesh(*cached)
+    if cached is None:
+        return None
+    return (np.ascontiguousarray(cached[0], dtype=np.float64),
+            np.ascontiguousarray(cached[1], dtype=np.int64))
 
 
 def _write_cached_remesh(path: Path, pos: np.ndarray, face: np.ndarray) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import numpy as np
-import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
@@ -14,7 +13,7 @@ from ..geometry.descriptors import (component_eigenpairs, default_hks_times,
                                     laplacian_eigenpairs, normalized_xyz, vertex_components,
                                     wave_kernel_signature)
 from ..geometry.validation import check_mesh
-from .mesh_data import checked_mesh_tensors
+from .mesh_data import checked_mesh_tensors, mesh_arrays, write_features
 
 __all__ = ["SpectralFeatures"]
 
@@ -116,13 +115,7 @@ class SpectralFeatures(BaseTransform):
 
     def forward(self, data: Data) -> Data:
         pos, face = checked_mesh_tensors(data, "SpectralFeatures", "Laplacian spectrum")
-        x = self.compute(pos.detach().cpu().numpy().astype(np.float64),
-                         face.detach().cpu().numpy().T.astype(np.int64))
-        x = torch.from_numpy(x).to(torch.float32)
-        old = getattr(data, "x", None)
-        data.x = torch.cat([old.to(x.dtype).view(x.size(0), -1), x], dim=1) \
-            if self.cat and old is not None else x
-        return data
+        return write_features(data, self.compute(*mesh_arrays(pos, face)), self.cat, pos.device)
 
     def __repr__(self) -> str:
         times = ", ".join(f"{t:.3g}" for t in self.hks_times)

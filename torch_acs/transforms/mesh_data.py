@@ -1,8 +1,10 @@
-"""Checks a transform runs on ``data.pos`` / ``data.face`` before reading them."""
+"""What the mesh transforms share: checks of ``data.pos`` / ``data.face`` before
+reading them, their NumPy copies, and writing per-vertex features to ``data.x``."""
 from __future__ import annotations
 
 from typing import Tuple
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric.data import Data
@@ -52,3 +54,22 @@ def face_dtype_for(dtype: torch.dtype, num_nodes: int) -> torch.dtype:
     vertices, else int64: a transform that adds vertices must not wrap uint8
     faces past 255."""
     return dtype if num_nodes - 1 <= torch.iinfo(dtype).max else torch.long
+
+
+def mesh_arrays(pos: Tensor, face: Tensor) -> Tuple[np.ndarray, np.ndarray]:
+    """NumPy copies of checked mesh tensors: positions float64 [N, 3] and faces
+    int64 [F, 3]. Positions go through float64 in torch first, since NumPy has
+    no bfloat16."""
+    return (pos.detach().cpu().double().numpy(),
+            face.detach().cpu().long().numpy().T.copy())
+
+
+def write_features(data: Data, x: np.ndarray, cat: bool, device: torch.device) -> Data:
+    """Sets ``data.x`` to the per-vertex features ``x`` [N, C] as float32 on
+    ``device``, appended to an existing ``data.x`` (viewed as [N, -1]) where
+    ``cat`` is set."""
+    x = torch.from_numpy(np.ascontiguousarray(x)).to(device=device, dtype=torch.float32)
+    old = getattr(data, "x", None)
+    data.x = torch.cat([old.to(x).view(x.size(0), -1), x], dim=1) \
+        if cat and old is not None else x
+    return data

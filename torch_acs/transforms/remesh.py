@@ -14,7 +14,7 @@ from ..geometry.mesh import without_unused_vertices
 from ..geometry.validation import MeshWarning
 from ..geometry.remesh import (RemeshError, carry_labels, closest_point_map, closest_points,
                                isotropic_remesh, resolution_edge_length)
-from .mesh_data import checked_mesh_tensors, face_dtype_for
+from .mesh_data import checked_mesh_tensors, face_dtype_for, mesh_arrays
 
 __all__ = ["RemeshTransform", "to_original_vertices"]
 
@@ -155,8 +155,7 @@ class RemeshTransform(BaseTransform):
 
     def forward(self, data: Data) -> Data:
         pos_t, face_t = checked_mesh_tensors(data, "RemeshTransform", "surface to remesh")
-        pos = pos_t.detach().cpu().numpy().astype(np.float64)
-        face = face_t.detach().cpu().numpy().T.astype(np.int64)
+        pos, face = mesh_arrays(pos_t, face_t)
         num_nodes = len(pos)
         try:
             new_pos, new_face = self.remesh(pos, face)

@@ -12,7 +12,7 @@ from ..geometry.holes import repaired_surface
 from ..geometry.mesh import face_areas, without_unused_vertices
 from ..geometry.scans import scanned_faces, view_directions
 from .remesh import MESH_FIELDS
-from .mesh_data import checked_mesh_tensors, face_dtype_for
+from .mesh_data import checked_mesh_tensors, face_dtype_for, mesh_arrays
 
 __all__ = ["SimulatedScan"]
 
@@ -86,8 +86,7 @@ class SimulatedScan(BaseTransform):
 
     def forward(self, data: Data) -> Data:
         pos_t, face_t = checked_mesh_tensors(data, "SimulatedScan", "surface to scan")
-        pos = pos_t.detach().cpu().numpy().astype(np.float64)
-        face = face_t.detach().cpu().numpy().T.astype(np.int64)
+        pos, face = mesh_arrays(pos_t, face_t)
         root_area = float(np.sqrt(face_areas(pos, face).sum()))
         if not np.isfinite(root_area) or root_area == 0:
             raise ValueError(f"SimulatedScan: the mesh's area is {root_area ** 2!r}")

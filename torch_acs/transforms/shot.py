@@ -3,13 +3,12 @@ r"""SHOT descriptors as a PyG transform writing :obj:`data.x`
 from __future__ import annotations
 
 import numpy as np
-import torch
 from torch_geometric.data import Data
 from torch_geometric.transforms import BaseTransform
 
 from ..geometry.mesh import face_areas, vertex_normals
 from ..geometry.shot import DEFAULT_RELATIVE_RADIUS, SHOT_DIM, shot_descriptors
-from .mesh_data import checked_mesh_tensors
+from .mesh_data import checked_mesh_tensors, mesh_arrays, write_features
 
 __all__ = ["SHOTTransform"]
 
@@ -72,13 +71,7 @@ class SHOTTransform(BaseTransform):
 
     def forward(self, data: Data) -> Data:
         pos, face = checked_mesh_tensors(data, "SHOTTransform", "vertex normals")
-        x = self.compute(pos.detach().cpu().numpy().astype(np.float64),
-                         face.detach().cpu().numpy().T.astype(np.int64))
-        x = torch.from_numpy(x).to(device=pos.device, dtype=torch.float32)
-        old = getattr(data, "x", None)
-        data.x = torch.cat([old.to(x.dtype).view(x.size(0), -1), x], dim=1) \
-            if self.cat and old is not None else x
-        return data
+        return write_features(data, self.compute(*mesh_arrays(pos, face)), self.cat, pos.device)
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(radius={self.radius:g}, relative={self.relative}, "
