@@ -20,6 +20,7 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
     "resolution": ("benchmarks.resolution", "the shipped FAUST model on test shapes at other resolutions"),
     "orientation": ("benchmarks.orientation", "the shipped FAUST model on test shapes turned about the vertical axis, with and without orient=True"),
     "predict": ("benchmarks.predict", "the shipped FAUST model's predict on a dataset's test shapes (remeshes, refine, orient)"),
+    "match": ("benchmarks.match", "the shipped FAUST model's match: a dataset's test shapes mapped to its reference mesh, no training on it"),
     "upright": ("benchmarks.upright", "the shipped FAUST model on test shapes that are not +y up: the torso-fit warning and orient='upright'"),
     "scan-defects": ("benchmarks.scan_defects", "the shipped FAUST model on scans with holes (filled or open), debris and partial views"),
     "stability": ("benchmarks.stability", "how much first-layer features depend on the triangulation"),

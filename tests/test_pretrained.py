@@ -632,3 +632,27 @@ def test_a_mesh_not_upright_is_warned_about_and_orient_upright_finds_its_up(mode
     upright = scored(found, truth, geodesic, "+z up, orient='upright'")[0]["mean_error"]
     assert upright < alone + 0.005, (alone, upright)
     # measured here (2026-12-23): as given 0.0181, +z up 0.1817 plain, 0.0184 upright
+
+
+def test_a_remesh_cache_folder_keeps_every_map(model, unseen, tmp_path, monkeypatch):
+    """``remesh_cache``: each remesh (the deterministic one, and each jittered one of
+    ``remeshes > 1``) is stored once and read back; the maps are the uncached ones."""
+    import torch_acs.geometry.remesh as remesh_module
+
+    mesh, _ = unseen
+    base, averaged = model.predict(mesh), model.predict(mesh, remeshes=2)
+    cached = load_weights_like(model)
+    assert cached.remesh_cache is None
+    cached.remesh_cache = tmp_path / "remesh"
+    assert cached.remesh_cache == tmp_path / "remesh"
+    assert torch.equal(cached.predict(mesh), base)
+    assert len(list((tmp_path / "remesh").glob("*.npz"))) == 1
+    computed = []
+    original = remesh_module._remesh_without_jitter
+    monkeypatch.setattr(remesh_module, "_remesh_without_jitter",
+                        lambda *a: computed.append(1) or original(*a))
+    assert torch.equal(cached.predict(mesh), base) and not computed
+    assert torch.equal(cached.predict(mesh, remeshes=2), averaged) and len(computed) == 1
+    assert len(list((tmp_path / "remesh").glob("*.npz"))) == 2
+    cached.remesh_cache = None
+    assert torch.equal(cached.predict(mesh), base) and len(computed) == 2

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
-from torch_acs.utils.files import atomic_save
+from torch_acs.utils.files import atomic_save, caller_stacklevel
 
 __all__ = ["CorrespondenceModel", "faust_correspondence", "faust_acscnn_paper", "load_weights",
            "export_weights", "read_weights_file", "connectivity_signature", "WEIGHTS_FORMAT"]
@@ -316,7 +316,6 @@ class CorrespondenceModel(torch.nn.Module):
                  weld_tolerance: Optional[float] = None):
         super().__init__()
         from torch_acs.experiment import RunConfig
-        from torch_acs.experiment.data import pre_transform_for
 
         self.net = net.eval()
         self.config = RunConfig.from_dict(config)
@@ -331,7 +330,26 @@ class CorrespondenceModel(torch.nn.Module):
             raise ValueError(f"weld_tolerance is a fraction of the bounding-box diagonal in "
                              f"[0, 0.01), got {weld_tolerance!r}")
         self.weld_tolerance = weld_tolerance
-        self.pre_transform = pre_transform_for(self.config, "test")
+        self.remesh_cache = None
+
+    @property
+    def remesh_cache(self) -> Optional[Path]:
+        """Folder where the remeshes of the network's input are cached
+        (:func:`~torch_acs.geometry.remesh.isotropic_remesh`'s ``cache_dir``,
+        files named by a hash of the mesh), or None: not cached (the default).
+        Set it to map the same meshes more than once (other options, a folder
+        of scans matched to several targets): the remesh takes seconds on most
+        meshes, but minutes on those where the remesher hangs and its fallback
+        runs (:func:`~torch_acs.geometry.remesh.isotropic_remesh`)."""
+        return self._remesh_cache
+
+    @remesh_cache.setter
+    def remesh_cache(self, folder: Optional[Union[str, os.PathLike]]) -> None:
+        from torch_acs.experiment.data import pre_transform_for
+
+        self._remesh_cache = None if folder is None else Path(folder)
+        self.pre_transform = pre_transform_for(self.config, "test",
+                                               remesh_cache=self._remesh_cache)
 
     @property
     def num_classes(self) -> int:
@@ -397,7 +415,7 @@ class CorrespondenceModel(torch.nn.Module):
             return self.pre_transform
         from torch_acs.experiment.data import pre_transform_for
 
-        return pre_transform_for(self.config, "test", variant)
+        return pre_transform_for(self.config, "test", variant, remesh_cache=self.remesh_cache)
 
     def _repaired(self, pos: np.ndarray, face: np.ndarray, fill: bool = True):
         """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
@@ -555,7 +573,7 @@ class CorrespondenceModel(torch.nn.Module):
         if warn:
             notes += self._repaired(canon.pos, canon.face)[2]
         for note in notes if warn else ():
-            warnings.warn(note, MeshWarning, stacklevel=4)
+            warnings.warn(note, MeshWarning, stacklevel=caller_stacklevel())
         return canon
 
     def _canonical_shape(self, mesh: MeshLike, warn: bool = True):
@@ -687,8 +705,7 @@ class CorrespondenceModel(torch.nn.Module):
         if refine not in (None, "zoomout", "symmetric-zoomout"):
             raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
                              f"{refine!r}")
-        if orient not in (False, True, "auto", "upright"):
-            raise ValueError(f"orient must be False, True, 'auto' or 'upright', got {orient!r}")
+        self._check_orient(orient)
         self._check_remeshes(remeshes)
         # Every step (the turn, the choice of "auto", the refinement) works on the
         # canonical mesh (seams welded, winding coherent and outward), and the map is
@@ -696,21 +713,8 @@ class CorrespondenceModel(torch.nn.Module):
         # (A turned copy is canonicalised again: the turn changes the order of its
         # positions, and the measured figures come from that path.)
         shape, index = self._canonical_shape(mesh)
-        if orient == "auto":
-            _, ref = self._reference(reference)
-            candidates = (shape, self._oriented(shape, reference))
-            maps = [self._scores(c, warn=False, is_canonical=c is shape,
-                                 remeshes=remeshes).argmax(dim=1)
-                    for c in candidates]
-            chosen = int(turned_is_less_torn(shape, ref.pos, *maps))
-            shape, pred = candidates[chosen], maps[chosen]
-        else:
-            if orient == "upright":
-                shape = self._upright(shape, reference)
-            elif orient:
-                shape = self._oriented(shape, reference)
-            pred = self._scores(shape, warn=False, is_canonical=not orient,
-                                remeshes=remeshes).argmax(dim=1)
+        shape, scores = self._oriented_scores(shape, orient, remeshes, reference)
+        pred = scores.argmax(dim=1)
         if orient != "upright":
             self._warn_if_posed_unlike_training(shape, pred, reference)
         if refine is None:
@@ -718,13 +722,7 @@ class CorrespondenceModel(torch.nn.Module):
         from torch_acs.refine import laplacian_basis, zoomout
 
         start_map = pred.numpy().copy()
-        # vertices in no face (and those of small pieces left out of the network's
-        # input) have no basis entries: they keep the network's map
-        face_c = self._repaired(shape.pos.double().numpy(), shape.face.numpy().T, fill=False)[1]
-        keep = np.zeros(shape.num_nodes, dtype=bool)
-        keep[face_c.ravel()] = True
-        compact = np.cumsum(keep) - 1
-        pos, face = shape.pos.double().numpy()[keep], compact[face_c]
+        keep, pos, face = self._refinable(shape)
         ref_basis = self._reference_basis(reference)
         basis = laplacian_basis(pos, face, ZOOMOUT_K[1], unit_area=True)
         start, end, step = ZOOMOUT_K
@@ -739,6 +737,60 @@ class CorrespondenceModel(torch.nn.Module):
                                     start, end, step)
         start_map[keep] = out
         return torch.from_numpy(start_map)[index]
+
+    def _check_orient(self, orient) -> None:
+        if orient not in (False, True, "auto", "upright"):
+            raise ValueError(f"orient must be False, True, 'auto' or 'upright', got {orient!r}")
+
+    def _oriented_scores(self, shape: Data, orient: Union[bool, str], remeshes: int,
+                         reference: Optional[MeshLike]):
+        """``(shape', scores [N, num_classes])`` of :meth:`predict`'s ``orient``
+        for a canonical ``shape``: ``shape'`` is ``shape`` or its turned copy
+        (same vertices), the scores the network's on it."""
+        if orient == "auto":
+            _, ref = self._reference(reference)
+            candidates = (shape, self._oriented(shape, reference))
+            scores = [self._scores(c, warn=False, is_canonical=c is shape, remeshes=remeshes)
+                      for c in candidates]
+            chosen = int(turned_is_less_torn(shape, ref.pos,
+                                             *(s.argmax(dim=1) for s in scores)))
+            return candidates[chosen], scores[chosen]
+        if orient == "upright":
+            shape = self._upright(shape, reference)
+        elif orient:
+            shape = self._oriented(shape, reference)
+        return shape, self._scores(shape, warn=False, is_canonical=not orient,
+                                   remeshes=remeshes)
+
+    def _refinable(self, shape: Data):
+        """``(keep [N] bool, pos [N', 3], face [F', 3])``: the vertices of a
+        canonical ``shape`` that a spectral refinement moves (those in a face of
+        the network's input; vertices in no face, and those of small pieces left
+        out, have no basis entries and keep the network's map) and that part as
+        a mesh of its own."""
+        pos = shape.pos.double().numpy()
+        face_c = self._repaired(pos, shape.face.numpy().T, fill=False)[1]
+        keep = np.zeros(shape.num_nodes, dtype=bool)
+        keep[face_c.ravel()] = True
+        compact = np.cumsum(keep) - 1
+        return keep, pos[keep], compact[face_c]
+
+    def match(self, source: MeshLike, target: MeshLike, refine: Optional[str] = "zoomout",
+              orient: Union[bool, str] = False, remeshes: int = 1,
+              reference: Optional[MeshLike] = None) -> Tensor:
+        """For every vertex of ``source``, the corresponding vertex of ``target``
+        (0-based, ``target``'s numbering as given): LongTensor ``[N_source]``.
+        Both are meshes as for :meth:`predict` (a ``Data`` or a file); see
+        :func:`torch_acs.pretrained.matching.match_meshes` for the method
+        (through the network's reference classes, then ZoomOut between the two
+        meshes themselves) and the README for its measured accuracy. ``orient``
+        and ``remeshes`` apply to both meshes as in :meth:`predict`;
+        ``refine``: ``"zoomout"`` (default), ``"symmetric-zoomout"`` (with the
+        target's own left–right symmetry) or ``None``. Needs no reference mesh
+        unless ``orient`` is set."""
+        from .matching import match_meshes
+
+        return match_meshes(self, source, target, refine, orient, remeshes, reference)
 
     def oriented(self, mesh: MeshLike, reference: Optional[MeshLike] = None) -> Data:
         """A copy of ``mesh`` turned about the vertical axis so that its torso faces
@@ -847,7 +899,8 @@ class CorrespondenceModel(torch.nn.Module):
                 f"{residual:.2f} > {UPRIGHT_RESIDUAL:g}, torso_fit): the body is probably not "
                 f"+y up, or faces another way than the training shapes, and is then mapped "
                 f"at about chance level; predict(mesh, orient='upright') searches 24 "
-                f"rotations, orient=True turns about +y only", MeshWarning, stacklevel=3)
+                f"rotations, orient=True turns about +y only", MeshWarning,
+                stacklevel=caller_stacklevel())
         elif turn > TURNED_DEGREES:
             warnings.warn(
                 f"the map's torso fits the reference's torso only with the mesh turned by "
@@ -855,7 +908,7 @@ class CorrespondenceModel(torch.nn.Module):
                 f"way than the reference, and the network maps such bodies worse; if the "
                 f"mesh was turned (rather than the body posed so), predict(mesh, orient=True) "
                 f"turns it about +y to face the reference first, orient='upright' also finds "
-                f"the up axis", MeshWarning, stacklevel=3)
+                f"the up axis", MeshWarning, stacklevel=caller_stacklevel())
 
     def _reference(self, reference: Optional[MeshLike]):
         """``(key, Data)`` of the reference mesh; the default FAUST template is read

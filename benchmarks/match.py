@@ -1,0 +1,138 @@
+"""The shipped model's ``match``: a dataset's test shapes mapped to its reference mesh, or to each other.
+
+    python -m benchmarks match --dataset scape --up +x --orient true \\
+        --refine none zoomout symmetric-zoomout --out results/scape/match_shipped.json
+
+For every test shape of ``--dataset`` (any registered dataset; for SCAPE the
+reference is ``mesh000``, for FAUST_r the template ``tr_reg_000``) and every
+``--refine`` choice: ``model.match(shape, reference, refine=..., orient=...)``,
+a map to the reference's vertices *without training on the dataset*, scored by
+the dataset's Princeton protocol (geodesic error on the reference over
+sqrt(area); unlabelled vertices skipped). ``--up`` first turns every mesh, the
+reference included, by the rotation of
+:data:`torch_acs.pretrained.model.UP_TURNS` that takes that axis to +y (the
+dataset's up axis, known to whoever has the data; ``--orient upright`` finds it
+per mesh instead). ``--pairs`` maps test shape ``i`` to test shape ``i + 1``
+(cyclically: every shape once as source and once as target) instead, scored on
+the target with the vertices that carry the same reference label as the truth
+(:func:`same_label_vertex`; for FAUST_r, the literature's protocol on
+consecutive pairs rather than all 190). Rows pool the shapes; ``per_shape`` holds each shape's mean
+error; times are medians per shape (both meshes' network passes included; the
+remeshes are cached, as in training runs, unless ``--no-remesh-cache``).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from torch_geometric.data import Data
+
+from benchmarks.report import save_result, script_command
+
+REFINES = ("none", "zoomout", "symmetric-zoomout")
+
+
+def same_label_vertex(source_labels: torch.Tensor, target_labels: torch.Tensor) -> torch.Tensor:
+    """``[N_source]``: for every source vertex, the lowest target vertex with the
+    same reference label, ``-1`` where the source vertex is unlabelled or no
+    target vertex has its label (both left out of the scores)."""
+    target_labels = target_labels.numpy()
+    labelled = np.flatnonzero(target_labels >= 0)
+    labels, first = np.unique(target_labels[labelled], return_index=True)  # lowest vertex
+    source_labels = source_labels.numpy()
+    out = np.full(len(source_labels), -1, dtype=np.int64)
+    if len(labels):
+        at = np.searchsorted(labels, source_labels).clip(max=len(labels) - 1)
+        found = (source_labels >= 0) & (labels[at] == source_labels)
+        out[found] = labelled[first[at[found]]]
+    return torch.from_numpy(out)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--dataset", default="scape")
+    p.add_argument("--limit", type=int, default=None, help="first N test shapes only")
+    p.add_argument("--weights", default=None, help="weights file (default: the shipped one)")
+    p.add_argument("--up", default="+y", choices=["+y", "-y", "+x", "-x", "+z", "-z"],
+                   help="the meshes' up axis, turned to +y before matching")
+    p.add_argument("--orient", default="false", choices=["false", "true", "auto", "upright"])
+    p.add_argument("--pairs", action="store_true",
+                   help="map test shape i to test shape i + 1 (cyclically) instead of to the "
+                        "reference")
+    p.add_argument("--refine", nargs="+", default=["zoomout"], choices=REFINES)
+    p.add_argument("--no-remesh-cache", action="store_true",
+                   help="remesh every time (default: cache the remeshes as training runs do)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="JSON report")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from torch_acs.experiment import RunConfig, get_dataset
+    from torch_acs.experiment.data import remesh_cache_dir
+    from torch_acs.metrics import REPORT_RADII, GeodesicDistances, geodesic_errors
+    from torch_acs.pretrained import faust_correspondence, load_weights
+    from torch_acs.pretrained.model import UP_TURNS, turned_about_centroid
+
+    model = faust_correspondence() if args.weights is None else load_weights(args.weights)
+    if not args.no_remesh_cache:  # each shape is remeshed once for all --refine choices
+        model.remesh_cache = remesh_cache_dir(RunConfig())
+    shapes, reference, _ = get_dataset(args.dataset).loader(
+        RunConfig(dataset=args.dataset, progress=False), "test", None, None)
+    shapes = shapes[:args.limit] if args.limit else shapes
+    turn = torch.tensor(UP_TURNS[args.up], dtype=torch.float64)
+
+    def upright(mesh):
+        pos = mesh.pos.double()
+        return Data(pos=pos if args.up == "+y" else turned_about_centroid(pos, turn),
+                    face=mesh.face)
+
+    def scores(errors):
+        return {"mean_error": float(errors.mean()),
+                **{f"acc_{r:g}": float(np.mean(errors <= r)) for r in REPORT_RADII}}
+
+    if args.pairs:  # shape i -> shape i + 1; truth: vertices labelled alike
+        jobs = [(shapes[i], shapes[(i + 1) % len(shapes)]) for i in range(len(shapes))]
+    else:
+        jobs = [(shape, reference) for shape in shapes]
+    orient = {"false": False, "true": True, "auto": "auto", "upright": "upright"}[args.orient]
+    errors = {r: [] for r in args.refine}
+    seconds = {r: [] for r in args.refine}
+    per_shape = []
+    for shape, target in jobs:
+        name = str(getattr(shape, "name", "?"))
+        truth = shape.y.long()
+        if args.pairs:
+            name += " -> " + str(getattr(target, "name", "?"))
+            truth = same_label_vertex(shape.y.long(), target.y.long())
+        geodesic = GeodesicDistances(target.pos, target.face, progress=False)
+        row = {"name": name, "vertices": int(shape.num_nodes), "mean_error": {}}
+        for refine in args.refine:
+            t0 = time.perf_counter()
+            pred = model.match(upright(shape), upright(target), orient=orient,
+                               refine=None if refine == "none" else refine)
+            seconds[refine].append(time.perf_counter() - t0)
+            errors[refine].append(geodesic_errors(pred, truth, geodesic))
+            row["mean_error"][refine] = float(errors[refine][-1].mean())
+            print(f"{name} refine={refine}: mean error {row['mean_error'][refine]:.4f} "
+                  f"({seconds[refine][-1]:.1f} s)", flush=True)
+        per_shape.append(row)
+    rows = {}
+    for refine in args.refine:
+        rows[refine] = scores(np.concatenate(errors[refine]))
+        rows[refine]["seconds_per_shape_median"] = float(np.median(seconds[refine]))
+        r = rows[refine]
+        print(f"refine={refine}: mean {r['mean_error']:.4f}, acc@0 {100 * r['acc_0']:.2f} %, "
+              f"acc@0.05 {100 * r['acc_0.05']:.2f} %, {r['seconds_per_shape_median']:.1f} s "
+              f"per shape")
+    result = {"command": script_command(argv, "match"), "dataset": args.dataset,
+              "pairs": args.pairs, "up": args.up, "orient": args.orient,
+              "threads": args.threads, "reference_vertices": int(reference.num_nodes),
+              "shapes": [r["name"] for r in per_shape], "model": repr(model), "rows": rows,
+              "per_shape": per_shape}
+    save_result(args.out, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,186 @@
+"""torch_acs.pretrained.matching: maps between two meshes through the shipped model's
+reference classes (``CorrespondenceModel.match``), against closest-point ground truth
+on FAUST test shapes at another resolution and of another person."""
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Data
+
+from conftest import requires_faust, write_off
+from torch_acs.pretrained.matching import class_peaks
+
+
+def test_class_peaks_are_the_argmax_of_each_column_of_a_dense_softmax():
+    rng = np.random.default_rng(0)
+    scores = rng.normal(scale=3.0, size=(40, 7))
+    prob = np.exp(scores - scores.max(axis=1, keepdims=True))
+    prob /= prob.sum(axis=1, keepdims=True)
+    assert np.array_equal(class_peaks(torch.from_numpy(scores)), prob.argmax(axis=0))
+    allowed = rng.random(40) < 0.5
+    rows = np.flatnonzero(allowed)
+    expected = rows[prob[rows].argmax(axis=0)]
+    assert np.array_equal(class_peaks(torch.from_numpy(scores), allowed), expected)
+    # the peak is of the probability, not of the raw score: a row with large scores for
+    # every class is not every class's peak
+    scores = torch.tensor([[10.0, 10.0], [0.0, -5.0], [-5.0, 0.0]])
+    assert class_peaks(scores).tolist() == [1, 2]
+    # ties go to the lowest row
+    assert class_peaks(torch.zeros(3, 2)).tolist() == [0, 0]
+
+
+def test_class_peaks_refuse_empty_input():
+    with pytest.raises(ValueError, match=r"\[N, C\] with N > 0"):
+        class_peaks(torch.zeros(0, 4))
+    with pytest.raises(ValueError, match="no vertex is allowed"):
+        class_peaks(torch.zeros(3, 4), np.zeros(3, dtype=bool))
+
+
+@pytest.fixture(scope="module")
+def model():
+    from torch_acs.pretrained import faust_correspondence
+
+    return faust_correspondence()
+
+
+@pytest.fixture(scope="module")
+def source():
+    """FAUST tr_reg_085 (a test shape: person 8) remeshed to about 3000 vertices,
+    shuffled, scaled by 1.3 and moved; ``truth``: the registration vertex (= template
+    vertex) closest to each vertex."""
+    from benchmarks.resolution import remeshed_shape
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    reg = load_faust_mesh(85)
+    return remeshed_shape(reg.pos.double().numpy(), reg.face.numpy().T, 3000, seed=0,
+                          scale=1.3, shift=[0.2, -0.1, 0.5])
+
+
+def _error(pred, truth, target):
+    from torch_acs.metrics import GeodesicDistances, princeton_scores
+
+    return princeton_scores(pred, truth, GeodesicDistances(target.pos, target.face,
+                                                           progress=False))
+
+
+# Bounds above what the shipped weights measured here (2026-12-24: same person
+# 0.0091 / 0.0080, person 9 0.0137 / 0.0162 without / with ZoomOut; acc@0.05 97-99.8 %),
+# far below chance (about 0.5).
+@requires_faust
+@pytest.mark.parametrize("person, refine, bound", [
+    (85, None, 0.015), (85, "zoomout", 0.015), (90, None, 0.02), (90, "zoomout", 0.025)])
+def test_maps_another_resolution_and_another_person(model, source, person, refine, bound):
+    """Source: person 8 at 3000 vertices; target: the registration of the same pose
+    (6890 vertices, another triangulation) or of person 9 (tr_reg_090), whose vertex
+    i is the same body point as the source's truth vertex i."""
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, truth = source
+    target = load_faust_mesh(person)
+    pred = model.match(mesh, target, refine=refine)
+    assert pred.dtype == torch.long and pred.shape == (mesh.num_nodes,)
+    assert 0 <= int(pred.min()) and int(pred.max()) < target.num_nodes
+    scores = _error(pred, truth, target)
+    print(person, refine, scores["mean_error"], scores["acc_0.05"])
+    assert scores["mean_error"] < bound and scores["acc_0.05"] > 0.95
+
+
+@requires_faust
+def test_the_answer_follows_both_meshes_vertex_order_and_seams(model, source):
+    """Shuffling the target's vertices permutes the answer's values, shuffling the
+    source's permutes its entries, exactly (both are made canonical first); a target
+    cut along a seam (duplicated vertices) gives vertices at the same positions."""
+    from test_pretrained import _split_at_seam
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, _ = source
+    target = load_faust_mesh(90)
+    base = model.match(mesh, target)
+    rng = np.random.default_rng(5)
+    perm = torch.from_numpy(rng.permutation(target.num_nodes))
+    shuffled = Data(pos=target.pos[perm], face=torch.argsort(perm)[target.face])
+    assert torch.equal(perm[model.match(mesh, shuffled)], base)
+    perm_s = torch.from_numpy(rng.permutation(mesh.num_nodes))
+    shuffled_s = Data(pos=mesh.pos[perm_s], face=torch.argsort(perm_s)[mesh.face])
+    assert torch.equal(model.match(shuffled_s, target), base[perm_s])
+    split_pos, split, _ = _split_at_seam(target.pos, target.face)
+    out = model.match(mesh, Data(pos=split_pos, face=split))
+    assert torch.equal(split_pos[out], target.pos[base])
+
+
+@requires_faust
+def test_the_target_runs_through_the_network_once(model, source, monkeypatch, tmp_path):
+    """Matching many meshes to one target reuses its network pass (the same answer
+    as computed afresh); another target, or other options, compute theirs. A file
+    and the Data it holds are the same target."""
+    from torch_acs.datasets.faust import load_faust_mesh
+
+    mesh, _ = source
+    target32 = load_faust_mesh(90)
+    target = Data(pos=target32.pos.double(), face=target32.face)
+    model._match_target = None
+    calls = []
+    original = type(model)._oriented_scores
+
+    def counted(self, shape, *args):
+        calls.append(shape.num_nodes)
+        return original(self, shape, *args)
+
+    monkeypatch.setattr(type(model), "_oriented_scores", counted)
+    first = model.match(mesh, target, refine=None)
+    assert len(calls) == 2
+    path = tmp_path / "target.off"
+    write_off(path, target.pos, target.face.t())
+    assert torch.equal(model.match(mesh, path, refine=None), first)  # read as float64
+    assert len(calls) == 3
+    model.match(mesh, target32, refine=None)  # other positions (float32): computed
+    assert len(calls) == 5 and calls.count(target.num_nodes) == 2
+    model.match(mesh, target, refine=None, remeshes=2)
+    assert len(calls) == 7
+
+
+@requires_faust
+def test_bad_options_are_refused(model, source):
+    mesh, _ = source
+    with pytest.raises(ValueError, match="refine must be None, 'zoomout'"):
+        model.match(mesh, mesh, refine="pmf")
+    with pytest.raises(ValueError, match="orient must be"):
+        model.match(mesh, mesh, orient="sideways")
+    with pytest.raises(ValueError, match="remeshes must be a positive int"):
+        model.match(mesh, mesh, remeshes=0)
+
+
+@requires_faust
+def test_benchmark_scores_what_match_returns(model, tmp_path):
+    """``benchmarks match`` on one FAUST test registration: its row is the Princeton
+    score of ``model.match(shape, template)`` on the template."""
+    import json
+
+    from benchmarks import match as match_cli
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.metrics import GeodesicDistances, princeton_scores
+
+    out = tmp_path / "match.json"
+    match_cli.main(["--dataset", "faust", "--limit", "1", "--refine", "none",
+                    "--out", str(out)])
+    result = json.loads(out.read_text())
+    template, shape = load_faust_mesh(0), load_faust_mesh(80)
+    pred = model.match(Data(pos=shape.pos.double(), face=shape.face),
+                       Data(pos=template.pos.double(), face=template.face), refine=None)
+    direct = princeton_scores(pred, torch.arange(6890),
+                              GeodesicDistances(template.pos, template.face, progress=False))
+    assert result["rows"]["none"]["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
+    assert result["shapes"] == ["tr_reg_080"] and result["per_shape"][0]["vertices"] == 6890
+
+
+def test_same_label_vertex_against_a_loop():
+    from benchmarks.match import same_label_vertex
+
+    rng = np.random.default_rng(2)
+    source = torch.from_numpy(rng.integers(-1, 30, size=200))
+    target = torch.from_numpy(rng.integers(-1, 30, size=150))
+    expected = []
+    for label in source.tolist():
+        hits = [w for w, t in enumerate(target.tolist()) if t == label and label >= 0]
+        expected.append(hits[0] if hits else -1)
+    assert same_label_vertex(source, target).tolist() == expected
+    assert same_label_vertex(source, torch.full((5,), -1)).tolist() == [-1] * 200
