@@ -136,6 +136,13 @@ def test_the_target_runs_through_the_network_once(model, source, monkeypatch, tm
     assert len(calls) == 5 and calls.count(target.num_nodes) == 2
     model.match(mesh, target, refine=None, remeshes=2)
     assert len(calls) == 7
+    limit = model.max_hole_perimeter
+    try:  # another repair setting: computed again
+        model.max_hole_perimeter = 3.0
+        model.match(mesh, target, refine=None, remeshes=2)
+        assert len(calls) == 9
+    finally:
+        model.max_hole_perimeter = limit
 
 
 @requires_faust

@@ -101,8 +101,12 @@ def _mapped(model, mesh, orient, remeshes, reference):
 def _target(model, target: Data, orient, remeshes, reference) -> _Target:
     """The :class:`_Target` of ``target``; the last one is kept on the model, so
     matching many meshes to one target runs the network on it once (its
-    warnings, too, come with the call that computed it)."""
-    key = _content_key(target, orient, remeshes,
+    warnings, too, come with the call that computed it). The key holds the
+    mesh, the options and the model's repair settings, not its weights: after
+    changing those in place, set ``model._match_target = None``."""
+    repairs = (model.max_hole_perimeter, model.min_piece_area, model.hole_filling,
+               model.weld_tolerance)
+    key = _content_key(target, orient, remeshes, repairs,
                        reference if not isinstance(reference, (Tensor, Data)) else
                        _content_key(reference))
     cached = getattr(model, "_match_target", None)
