@@ -70,7 +70,7 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     from torch_acs.experiment import RunConfig, get_dataset
     from torch_acs.experiment.data import remesh_cache_dir
-    from torch_acs.metrics import REPORT_RADII, GeodesicDistances, geodesic_errors
+    from torch_acs.metrics import GeodesicDistances, error_scores, geodesic_errors
     from torch_acs.pretrained import faust_correspondence, load_weights
     from torch_acs.pretrained.model import UP_TURNS, turned_about_centroid
 
@@ -87,14 +87,12 @@ def main(argv=None):
         return Data(pos=pos if args.up == "+y" else turned_about_centroid(pos, turn),
                     face=mesh.face)
 
-    def scores(errors):
-        return {"mean_error": float(errors.mean()),
-                **{f"acc_{r:g}": float(np.mean(errors <= r)) for r in REPORT_RADII}}
-
     if args.pairs:  # shape i -> shape i + 1; truth: vertices labelled alike
         jobs = [(shapes[i], shapes[(i + 1) % len(shapes)]) for i in range(len(shapes))]
-    else:
+    else:  # one target for every shape: its geodesics and turn once
         jobs = [(shape, reference) for shape in shapes]
+        reference_geodesic = GeodesicDistances(reference.pos, reference.face, progress=False)
+        upright_reference = upright(reference)
     orient = {"false": False, "true": True, "auto": "auto", "upright": "upright"}[args.orient]
     errors = {r: [] for r in args.refine}
     seconds = {r: [] for r in args.refine}
@@ -105,11 +103,15 @@ def main(argv=None):
         if args.pairs:
             name += " -> " + str(getattr(target, "name", "?"))
             truth = same_label_vertex(shape.y.long(), target.y.long())
-        geodesic = GeodesicDistances(target.pos, target.face, progress=False)
+            geodesic = GeodesicDistances(target.pos, target.face, progress=False)
+            upright_target = upright(target)
+        else:
+            geodesic, upright_target = reference_geodesic, upright_reference
+        source = upright(shape)
         row = {"name": name, "vertices": int(shape.num_nodes), "mean_error": {}}
         for refine in args.refine:
             t0 = time.perf_counter()
-            pred = model.match(upright(shape), upright(target), orient=orient,
+            pred = model.match(source, upright_target, orient=orient,
                                refine=None if refine == "none" else refine)
             seconds[refine].append(time.perf_counter() - t0)
             errors[refine].append(geodesic_errors(pred, truth, geodesic))
@@ -119,7 +121,7 @@ def main(argv=None):
         per_shape.append(row)
     rows = {}
     for refine in args.refine:
-        rows[refine] = scores(np.concatenate(errors[refine]))
+        rows[refine] = error_scores(np.concatenate(errors[refine]))
         rows[refine]["seconds_per_shape_median"] = float(np.median(seconds[refine]))
         r = rows[refine]
         print(f"refine={refine}: mean {r['mean_error']:.4f}, acc@0 {100 * r['acc_0']:.2f} %, "

@@ -3,6 +3,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 REPO = Path(__file__).resolve().parents[1]
 FAUST_ROOT = Path(os.environ.get("TORCH_ACS_FAUST", REPO.parent / "shared" / "data" / "MPI-FAUST"))
@@ -55,3 +56,18 @@ def random_rotation(rng):
     if np.linalg.det(q) < 0:
         q[:, 0] = -q[:, 0]
     return q
+
+
+def split_at_seam(pos, face):
+    """The surface cut along a thin slab across x (as exporters split it at texture
+    seams): the slab's vertices get copies, used by the faces on one side.
+    ``(pos, face, source)``, ``source`` the vertex of the input each vertex copies."""
+    x = pos[:, 0]
+    seam = torch.nonzero((x - x.median()).abs() < 0.01 * (x.max() - x.min())).ravel()
+    copy = torch.full((len(pos),), -1, dtype=torch.long)
+    copy[seam] = len(pos) + torch.arange(len(seam))
+    side = pos[face].mean(0)[:, 0] > x.median()
+    split = face.clone()
+    split[:, side] = torch.where(copy[face[:, side]] >= 0, copy[face[:, side]], face[:, side])
+    assert len(seam) > 10 and int((copy[face[:, side]] >= 0).sum()) > 10
+    return torch.cat([pos, pos[seam]]), split, torch.cat([torch.arange(len(pos)), seam])

@@ -332,6 +332,19 @@ def test_fingerprint_sees_parameters_not_addresses():
     assert fingerprint(None) != fingerprint(T.Center())
 
 
+def test_fingerprint_of_tensors_sees_values_dtype_and_shape():
+    """Also of bfloat16 tensors, which numpy cannot hold (once a TypeError)."""
+    a = torch.arange(6.0).view(2, 3)
+    assert fingerprint(a) == fingerprint(a.clone()) != fingerprint(a + 1)
+    assert fingerprint(a) != fingerprint(a.double()) and fingerprint(a) != fingerprint(a.view(3, 2))
+    low = a.to(torch.bfloat16)
+    assert fingerprint(low) == fingerprint(low.clone()) != fingerprint(low + 1)
+    assert fingerprint(low) != fingerprint(low.view(3, 2)) and "bfloat16" in fingerprint(low)
+    # the bits, not the rounded float32 values: -0.0 and 0.0 differ
+    zero = torch.zeros(1, dtype=torch.bfloat16)
+    assert fingerprint(zero) != fingerprint(-zero)
+
+
 def scale_by(data, s=2.0):
     data.pos = data.pos * s
     return data

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch_geometric.data import Data
 
-from conftest import requires_faust, write_off
+from conftest import requires_faust, split_at_seam, write_off
 from torch_acs.pretrained.matching import class_peaks
 
 
@@ -89,7 +89,6 @@ def test_the_answer_follows_both_meshes_vertex_order_and_seams(model, source):
     """Shuffling the target's vertices permutes the answer's values, shuffling the
     source's permutes its entries, exactly (both are made canonical first); a target
     cut along a seam (duplicated vertices) gives vertices at the same positions."""
-    from test_pretrained import _split_at_seam
     from torch_acs.datasets.faust import load_faust_mesh
 
     mesh, _ = source
@@ -102,7 +101,7 @@ def test_the_answer_follows_both_meshes_vertex_order_and_seams(model, source):
     perm_s = torch.from_numpy(rng.permutation(mesh.num_nodes))
     shuffled_s = Data(pos=mesh.pos[perm_s], face=torch.argsort(perm_s)[mesh.face])
     assert torch.equal(model.match(shuffled_s, target), base[perm_s])
-    split_pos, split, _ = _split_at_seam(target.pos, target.face)
+    split_pos, split, _ = split_at_seam(target.pos, target.face)
     out = model.match(mesh, Data(pos=split_pos, face=split))
     assert torch.equal(split_pos[out], target.pos[base])
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch_geometric.data import Data
 
-from conftest import requires_faust, write_off
+from conftest import requires_faust, split_at_seam, write_off
 from torch_acs.metrics import GeodesicDistances, princeton_curve
 from torch_acs.pretrained import faust_correspondence, load_weights
 
@@ -159,25 +159,10 @@ def test_a_quarter_turn_is_warned_about_and_orient_turns_it_back(model, unseen, 
     assert errors["oriented"] < errors["as given"] + 0.005, errors
 
 
-def _split_at_seam(pos, face):
-    """The surface cut along a thin slab across x (as exporters split it at texture
-    seams): the slab's vertices get copies, used by the faces on one side.
-    ``(pos, face, source)``, ``source`` the vertex of the input each vertex copies."""
-    x = pos[:, 0]
-    seam = torch.nonzero((x - x.median()).abs() < 0.01 * (x.max() - x.min())).ravel()
-    copy = torch.full((len(pos),), -1, dtype=torch.long)
-    copy[seam] = len(pos) + torch.arange(len(seam))
-    side = pos[face].mean(0)[:, 0] > x.median()
-    split = face.clone()
-    split[:, side] = torch.where(copy[face[:, side]] >= 0, copy[face[:, side]], face[:, side])
-    assert len(seam) > 10 and int((copy[face[:, side]] >= 0).sum()) > 10
-    return torch.cat([pos, pos[seam]]), split, torch.cat([torch.arange(len(pos)), seam])
-
-
 def _disguised(mesh, seed=4):
     """``mesh`` split at a seam, its vertices and faces shuffled and wound the other
     way: ``(Data, source)``, ``source`` the vertex of ``mesh`` each vertex copies."""
-    pos, face, source = _split_at_seam(mesh.pos, mesh.face)
+    pos, face, source = split_at_seam(mesh.pos, mesh.face)
     rng = np.random.default_rng(seed)
     perm = torch.from_numpy(rng.permutation(len(pos)))
     face = torch.argsort(perm)[face][[0, 2, 1]][:, torch.from_numpy(rng.permutation(face.size(1)))]
@@ -245,7 +230,7 @@ def test_vertex_order_winding_and_seams_do_not_change_the_map(model, unseen):
     assert torch.equal(model.predict(Data(pos=pos[perm], face=shuffled)), base[perm])
     assert torch.equal(model.predict(Data(pos=pos, face=face[[0, 2, 1]])), base)
     # seam: the vertices of a thin slab get copies, used by the faces on one side
-    split_pos, split, source = _split_at_seam(pos, face)
+    split_pos, split, source = split_at_seam(pos, face)
     out = model.predict(Data(pos=split_pos, face=split))
     assert torch.equal(out, base[source])
     # refinement runs on the canonical mesh as well (a cut surface would change ZoomOut's

@@ -186,6 +186,12 @@ def princeton_scores(pred: ArrayLike, target: ArrayLike,
     fraction of labelled correspondences with error :math:`\le r`) for every
     ``r`` in ``radii`` (default :data:`REPORT_RADII`; keys ``acc_0``,
     ``acc_0.01``, ..., ``acc_0.1``).  Arguments as for :func:`princeton_curve`."""
-    errors = geodesic_errors(pred, target, geodesic, normalise)
+    return error_scores(geodesic_errors(pred, target, geodesic, normalise), radii)
+
+
+def error_scores(errors: np.ndarray, radii=REPORT_RADII) -> Dict[str, float]:
+    """:func:`princeton_scores` of already computed ``errors`` (e.g. of
+    :func:`geodesic_errors` on several reference meshes, pooled)."""
+    errors = np.asarray(errors, dtype=np.float64)
     return {'mean_error': float(errors.mean()),
             **{f'acc_{r:g}': float(np.mean(errors <= r)) for r in radii}}

@@ -22,7 +22,7 @@ to the reference, another body.
 """
 from __future__ import annotations
 
-import hashlib
+import os
 from dataclasses import dataclass
 from typing import Any, Optional, Union
 
@@ -30,6 +30,8 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric.data import Data
+
+from torch_acs.utils.files import fingerprint
 
 __all__ = ["class_peaks", "match_meshes", "MATCH_REFINEMENTS"]
 
@@ -74,20 +76,6 @@ class _Target:
     symmetry: Any = None       # its left–right self-map, once symmetric ZoomOut needed it
 
 
-def _content_key(*parts) -> str:
-    digest = hashlib.sha1()
-    for part in parts:
-        if isinstance(part, Tensor):
-            part = part.detach().cpu()
-            digest.update(f"{part.dtype}{list(part.shape)}".encode())
-            digest.update(part.contiguous().view(torch.uint8).numpy().tobytes())
-        elif isinstance(part, Data):
-            digest.update(_content_key(part.pos, part.face).encode())
-        else:
-            digest.update(repr(part).encode())
-    return digest.hexdigest()
-
-
 def _mapped(model, mesh, orient, remeshes, reference):
     """``(canonical shape, index given -> canonical, scores)`` as in :meth:`predict`,
     with its posture warning."""
@@ -106,9 +94,9 @@ def _target(model, target: Data, orient, remeshes, reference) -> _Target:
     changing those in place, set ``model._match_target = None``."""
     repairs = (model.max_hole_perimeter, model.min_piece_area, model.hole_filling,
                model.weld_tolerance)
-    key = _content_key(target, orient, remeshes, repairs,
-                       reference if not isinstance(reference, (Tensor, Data)) else
-                       _content_key(reference))
+    given_reference = ((reference.pos, reference.face) if isinstance(reference, Data) else
+                       None if reference is None else os.fspath(reference))
+    key = fingerprint((target.pos, target.face, orient, remeshes, repairs, given_reference))
     cached = getattr(model, "_match_target", None)
     if cached is not None and cached[0] == key:
         return cached[1]

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
-from torch_acs.utils.files import atomic_save, caller_stacklevel
+from torch_acs.utils.files import atomic_save, caller_stacklevel, fingerprint
 
 __all__ = ["CorrespondenceModel", "faust_correspondence", "faust_acscnn_paper", "load_weights",
            "export_weights", "read_weights_file", "connectivity_signature", "WEIGHTS_FORMAT"]
@@ -922,12 +922,9 @@ class CorrespondenceModel(torch.nn.Module):
                 self._ref_mesh = (key, load_faust_mesh(0))
             reference = self._ref_mesh[1]
         else:
-            import hashlib
-
             if not isinstance(reference, Data):
                 reference = _read(reference)
-            key = hashlib.sha1(reference.pos.detach().cpu().numpy().tobytes()
-                               + reference.face.detach().cpu().numpy().tobytes()).hexdigest()
+            key = fingerprint((reference.pos, reference.face))
         if reference.num_nodes != self.num_classes:
             raise ValueError(f"the reference has {reference.num_nodes} vertices, the network "
                              f"predicts {self.num_classes} classes")

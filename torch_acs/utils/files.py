@@ -94,7 +94,11 @@ def fingerprint(obj: Any, _depth: int = 0) -> str:
                        for k, v in obj.items())
         return '{' + ', '.join(items) + '}'
     if isinstance(obj, torch.Tensor):
-        obj = obj.detach().cpu().numpy()
+        obj = obj.detach().cpu()
+        if obj.dtype == torch.bfloat16:  # numpy has no bfloat16: its bits, named so
+            digest = hashlib.sha1(obj.contiguous().view(torch.int16).numpy().tobytes())
+            return f'tensor(torch.bfloat16, {list(obj.shape)}, {digest.hexdigest()[:16]})'
+        obj = obj.numpy()
     if isinstance(obj, np.ndarray):
         digest = hashlib.sha1(np.ascontiguousarray(obj).tobytes()).hexdigest()[:16]
         return f'array({obj.dtype}, {list(obj.shape)}, {digest})'
