@@ -190,3 +190,85 @@ def test_same_label_vertex_against_a_loop():
         expected.append(hits[0] if hits else -1)
     assert same_label_vertex(source, target).tolist() == expected
     assert same_label_vertex(source, torch.full((5,), -1)).tolist() == [-1] * 200
+
+
+def test_pair_jobs_cover_each_pair_once_grouped_by_target():
+    from benchmarks.match import pair_jobs
+
+    jobs = pair_jobs(20, "all")
+    assert len(jobs) == 190 and len({frozenset(j) for j in jobs}) == 190
+    assert all(i < j for i, j in jobs)
+    targets = [j for _, j in jobs]
+    assert targets == sorted(targets)  # each target's sources in one run
+    assert pair_jobs(3, "consecutive") == [(0, 1), (1, 2), (2, 0)]
+    with pytest.raises(ValueError, match="consecutive"):
+        pair_jobs(3, "random")
+
+
+def test_the_refinement_basis_is_of_the_capped_surface(model, monkeypatch):
+    """A sphere with a hole: the refinement's mesh is closed by caps that add no
+    vertex, and keeps every face of the input; with ``max_hole_perimeter=None``
+    it is the holed input itself."""
+    from torch_acs.geometry.holes import boundary_loops
+    from torch_acs.geometry.primitives import icosphere
+
+    pos, face = icosphere(3)
+    centre = np.argmax(pos[:, 2])
+    near = np.linalg.norm(pos - pos[centre], axis=1) < 0.35
+    holed = face[~near[face].any(axis=1)]
+    used = np.unique(holed)
+    remap = np.full(len(pos), -1)
+    remap[used] = np.arange(len(used))
+    shape = Data(pos=torch.from_numpy(pos[used]), face=torch.from_numpy(remap[holed].T.copy()))
+    assert len(boundary_loops(remap[holed], len(used))) == 1
+    keep, part_pos, part_face = model._refinable(shape)
+    assert keep.all() and np.array_equal(part_pos, pos[used])
+    assert boundary_loops(part_face, len(used)) == []  # closed, no vertex added
+    rows = {tuple(sorted(f)) for f in part_face.tolist()}
+    assert {tuple(sorted(f)) for f in remap[holed].tolist()} <= rows
+    assert len(part_face) > len(holed)
+    monkeypatch.setattr(model, "max_hole_perimeter", None)
+    keep, _, part_face = model._refinable(shape)
+    assert keep.all() and np.array_equal(part_face, remap[holed])
+
+
+# Bounds above what the shipped weights measured here (2026-12-24: 0.0128 / 0.0114 mean
+# error, acc@0.05 96.1 / 93.9 % without / with ZoomOut), far below chance (about 0.5).
+@requires_faust
+def test_scans_of_two_people_are_matched_and_scored_on_the_closed_bodies(model, tmp_path):
+    """``benchmarks match --pairs --scan-views 4`` on FAUST tr_reg_080 -> tr_reg_081
+    (registrations: vertex i is the same body point on both, an independent truth):
+    the scans are parts of the bodies, the row is the Princeton score of
+    ``model.match`` between the two scans over the source vertices whose counterpart
+    the target's scan recorded, and it is far below chance."""
+    import json
+
+    from benchmarks import match as match_cli
+    from benchmarks.match import scanned
+    from torch_acs.datasets.faust import load_faust_mesh
+    from torch_acs.metrics import GeodesicDistances, princeton_scores
+
+    source, target = load_faust_mesh(80), load_faust_mesh(81)
+    scan_s, rec_s = scanned(source, 4, seed=0)
+    scan_t, rec_t = scanned(target, 4, seed=1)
+    assert torch.equal(scan_s.pos, source.pos.double()[rec_s])
+    assert 0.5 * source.num_nodes < scan_s.num_nodes < source.num_nodes  # a part, not all
+    again, rec_again = scanned(source, 4, seed=0)
+    assert torch.equal(again.face, scan_s.face) and torch.equal(rec_again, rec_s)
+    out = tmp_path / "pairs.json"
+    match_cli.main(["--dataset", "faust", "--limit", "2", "--pairs", "all", "--scan-views", "4",
+                    "--refine", "none", "zoomout", "--out", str(out)])
+    result = json.loads(out.read_text())
+    assert result["shapes"] == ["tr_reg_080 -> tr_reg_081"] and result["scan_views"] == 4
+    seen = torch.zeros(target.num_nodes, dtype=torch.bool)
+    seen[rec_t] = True
+    truth = torch.where(seen[rec_s], rec_s, torch.full_like(rec_s, -1))
+    geodesic = GeodesicDistances(target.pos, target.face, progress=False)
+    assert result["per_shape"][0]["scored"] == pytest.approx(float(seen[rec_s].float().mean()))
+    for refine in ("none", "zoomout"):
+        pred = rec_t[model.match(scan_s, scan_t, refine=None if refine == "none" else refine)]
+        direct = princeton_scores(pred, truth, geodesic)
+        row = result["rows"][refine]
+        assert row["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
+        print(refine, row["mean_error"], row["acc_0.05"])
+        assert row["mean_error"] < 0.05 and row["acc_0.05"] > 0.8

@@ -767,9 +767,23 @@ class CorrespondenceModel(torch.nn.Module):
         canonical ``shape`` that a spectral refinement moves (those in a face of
         the network's input; vertices in no face, and those of small pieces left
         out, have no basis entries and keep the network's map) and that part as
-        a mesh of its own."""
+        a mesh of its own, its holes up to ``max_hole_perimeter`` closed by ear
+        clipping as for the network's input. The caps add no vertex (a hole
+        that only a fan with a new centre would close stays open): the map
+        stays on the vertices as given, while the basis is that of the closed
+        surface, as the other mesh's. Open, the rims make the spectrum of each
+        scan its own (README: ZoomOut between 4-view scans of consecutive
+        FAUST_r test shapes 0.0263 mean error with open rims, 0.0198 capped,
+        the class map 0.0224)."""
+        from torch_acs.geometry.holes import repaired_surface
+
         pos = shape.pos.double().numpy()
-        face_c = self._repaired(pos, shape.face.numpy().T, fill=False)[1]
+        if self.max_hole_perimeter is None:
+            face_c = self._repaired(pos, shape.face.numpy().T, fill=False)[1]
+        else:
+            face_c = repaired_surface(pos, shape.face.numpy().T, self.min_piece_area,
+                                      self.max_hole_perimeter, method="ears").face
+            face_c = face_c[(face_c < len(pos)).all(axis=1)]
         keep = np.zeros(shape.num_nodes, dtype=bool)
         keep[face_c.ravel()] = True
         compact = np.cumsum(keep) - 1
