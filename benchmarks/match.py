@@ -61,10 +61,10 @@ def same_label_vertex(source_labels: torch.Tensor, target_labels: torch.Tensor) 
 
 
 def scanned(shape: Data, num_views: int, seed: int, up: int = 1):
-    """``(scan, recorded)``: the raw scan of ``shape`` that ``num_views`` views
-    record about the vertical axis ``up`` (0, 1, 2: x, y, z; nothing repaired;
-    its ``y``: the labels of the recorded vertices) and ``recorded [N_scan]``,
-    the vertex of ``shape`` that each scan vertex is."""
+    """``(scan, recorded)``: the raw scan (pos, face) of ``shape`` that
+    ``num_views`` views record about the vertical axis ``up`` (0, 1, 2: x, y, z;
+    nothing repaired) and ``recorded [N_scan]``, the vertex of ``shape`` that
+    each scan vertex is."""
     from torch_acs.transforms import SimulatedScan
 
     scan = SimulatedScan(num_views, up, min_piece_area=None, max_hole_perimeter=None,
@@ -73,7 +73,7 @@ def scanned(shape: Data, num_views: int, seed: int, up: int = 1):
     recorded = scan.y.long()
     if (recorded < 0).any():  # pragma: no cover - only closed holes get new vertices
         raise RuntimeError("the unrepaired scan has vertices that the shape lacks")
-    return Data(pos=scan.pos, face=scan.face, y=shape.y[recorded]), recorded
+    return Data(pos=scan.pos, face=scan.face), recorded
 
 
 def pair_jobs(count: int, pairs: str):

@@ -121,9 +121,7 @@ def match_meshes(model, source, target, refine: Optional[str] = "zoomout",
     pass is kept for the next call with the same target and options."""
     from .model import ZOOMOUT_K, _read
 
-    if refine not in MATCH_REFINEMENTS:
-        raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
-                         f"{refine!r}")
+    model._check_refine(refine)
     model._check_orient(orient)
     model._check_remeshes(remeshes)
     target = target if isinstance(target, Data) else _read(target)

@@ -417,31 +417,34 @@ class CorrespondenceModel(torch.nn.Module):
 
         return pre_transform_for(self.config, "test", variant, remesh_cache=self.remesh_cache)
 
-    def _repaired(self, pos: np.ndarray, face: np.ndarray, fill: bool = True):
+    def _repaired(self, pos: np.ndarray, face: np.ndarray, fill: bool = True,
+                  method: Optional[str] = None):
         """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
         without the faces of pieces smaller than ``min_piece_area`` (their
         vertices stay, in no face) and, if ``fill``, with the holes up to
-        ``max_hole_perimeter`` closed (centres appended); ``notes``: what was
-        done, for a warning.
+        ``max_hole_perimeter`` closed by ``method`` (default ``hole_filling``;
+        centres appended); ``notes``: what was done, for a warning.
 
         The last result is kept, keyed by the mesh and the repair settings:
-        :meth:`predict` asks for the same repair twice (once for the warnings
-        about the mesh as given, once for the network's input)."""
+        :meth:`predict` asks for the same repair up to three times (for the
+        warnings about the mesh as given, for the network's input, for the
+        refinement's basis)."""
         import hashlib
 
+        method = self.hole_filling if method is None else method
         digest = hashlib.sha256(repr((fill, self.min_piece_area, self.max_hole_perimeter,
-                                      self.hole_filling)).encode())
+                                      method)).encode())
         digest.update(np.ascontiguousarray(pos, dtype=np.float64).tobytes())
         digest.update(np.ascontiguousarray(face, dtype=np.int64).tobytes())
         key = (digest.digest(), np.shape(pos), np.shape(face))
         last = getattr(self, "_last_repair", None)
         if last is None or last[0] != key:
-            last = (key, self._repair(pos, face, fill))
+            last = (key, self._repair(pos, face, fill, method))
             self._last_repair = last
         out_pos, out_face, notes = last[1]
         return out_pos.copy(), out_face.copy(), list(notes)
 
-    def _repair(self, pos: np.ndarray, face: np.ndarray, fill: bool):
+    def _repair(self, pos: np.ndarray, face: np.ndarray, fill: bool, method: str):
         """:meth:`_repaired` without the memory."""
         from torch_acs.geometry.holes import boundary_loops, loop_length, repaired_surface
 
@@ -451,7 +454,7 @@ class CorrespondenceModel(torch.nn.Module):
             out = repaired_surface(pos, face, self.min_piece_area, None)
         else:
             out = repaired_surface(pos, face, self.min_piece_area, self.max_hole_perimeter,
-                                   method=self.hole_filling)
+                                   method=method)
         notes = []
         large = large_pieces(pos, face)
         if large > 1:
@@ -702,9 +705,7 @@ class CorrespondenceModel(torch.nn.Module):
         estimated with one remesh each). Measured in the README's
         test-time-remeshing rows.
         """
-        if refine not in (None, "zoomout", "symmetric-zoomout"):
-            raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
-                             f"{refine!r}")
+        self._check_refine(refine)
         self._check_orient(orient)
         self._check_remeshes(remeshes)
         # Every step (the turn, the choice of "auto", the refinement) works on the
@@ -737,6 +738,11 @@ class CorrespondenceModel(torch.nn.Module):
                                     start, end, step)
         start_map[keep] = out
         return torch.from_numpy(start_map)[index]
+
+    def _check_refine(self, refine) -> None:
+        if refine not in (None, "zoomout", "symmetric-zoomout"):
+            raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
+                             f"{refine!r}")
 
     def _check_orient(self, orient) -> None:
         if orient not in (False, True, "auto", "upright"):
@@ -775,15 +781,9 @@ class CorrespondenceModel(torch.nn.Module):
         scan its own (README: ZoomOut between 4-view scans of consecutive
         FAUST_r test shapes 0.0263 mean error with open rims, 0.0198 capped,
         the class map 0.0224)."""
-        from torch_acs.geometry.holes import repaired_surface
-
         pos = shape.pos.double().numpy()
-        if self.max_hole_perimeter is None:
-            face_c = self._repaired(pos, shape.face.numpy().T, fill=False)[1]
-        else:
-            face_c = repaired_surface(pos, shape.face.numpy().T, self.min_piece_area,
-                                      self.max_hole_perimeter, method="ears").face
-            face_c = face_c[(face_c < len(pos)).all(axis=1)]
+        face_c = self._repaired(pos, shape.face.numpy().T, method="ears")[1]
+        face_c = face_c[(face_c < len(pos)).all(axis=1)]  # no cap around a new centre
         keep = np.zeros(shape.num_nodes, dtype=bool)
         keep[face_c.ravel()] = True
         compact = np.cumsum(keep) - 1
