@@ -14,7 +14,7 @@ from torch_acs.datasets import default_faust_remeshed_root, default_faust_root
 from torch_acs.geometry.primitives import icosphere
 from torch_acs.refine import (consistently_oriented, laplacian_basis, map_dirichlet_energy,
                               orientation_reversed, reflective_symmetry, reversed_fraction,
-                              symmetric_zoomout, zoomout)
+                              refine_point_map, symmetric_zoomout, zoomout)
 
 
 requires_faust_r = pytest.mark.skipif(
@@ -130,6 +130,30 @@ def test_symmetric_zoomout_undoes_a_whole_mirror_image(blob):
     assert np.mean(out == perm) > 0.9
     assert info['zoomout_reversed_fraction'] > 0.9 and 'mirrored as a whole' in info['kept']
     assert info['reversed_fraction'] < 0.1
+
+
+def test_refine_point_map_dispatches_and_computes_the_symmetry_only_when_needed(blob):
+    pos, face, mirror, basis = blob['pos'], blob['face'], blob['mirror'], blob['basis']
+    q_pos, q_face, perm = _shuffled_copy(pos, face, seed=1)
+    q_basis = laplacian_basis(q_pos, q_face, 60, unit_area=True)
+    pred = mirror[perm]
+    calls = []
+
+    def symmetry():
+        calls.append(1)
+        return reflective_symmetry(pos, face, k=60)
+
+    shape, target = (q_pos, q_face, q_basis), (pos, face, basis)
+    plain = refine_point_map('zoomout', pred, shape, target, symmetry, 10, 60, 5)
+    assert not calls
+    np.testing.assert_array_equal(plain, zoomout(pred, q_basis, basis, 10, 60, 5))
+    sym = refine_point_map('symmetric-zoomout', pred, shape, target, symmetry, 10, 60, 5)
+    assert len(calls) == 1 and np.mean(sym == perm) > 0.9
+    with pytest.raises(ValueError, match="refine must be None, 'zoomout' or "
+                                         "'symmetric-zoomout', got 'pmf'"):
+        refine_point_map('pmf', pred, shape, target, symmetry, 10, 60, 5)
+    with pytest.raises(ValueError, match='needs a method'):
+        refine_point_map(None, pred, shape, target, symmetry, 10, 60, 5)
 
 
 def test_symmetric_zoomout_from_a_half_mirrored_map(blob):

@@ -31,12 +31,13 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
+from torch_acs.refine.dispatch import SPECTRAL_REFINEMENTS
 from torch_acs.utils.files import fingerprint
 
 __all__ = ["class_peaks", "match_meshes", "MATCH_REFINEMENTS"]
 
 #: The ``refine`` choices of :func:`match_meshes`.
-MATCH_REFINEMENTS = (None, "zoomout", "symmetric-zoomout")
+MATCH_REFINEMENTS = (None,) + SPECTRAL_REFINEMENTS
 
 
 def class_peaks(scores: Tensor, allowed: Optional[np.ndarray] = None) -> np.ndarray:
@@ -129,24 +130,21 @@ def match_meshes(model, source, target, refine: Optional[str] = "zoomout",
     src, src_index, src_scores = _mapped(model, source, orient, remeshes, reference)
     start = tgt.peaks[src_scores.argmax(dim=1).numpy()]
     if refine is not None:
-        from torch_acs.refine import laplacian_basis, zoomout
+        from torch_acs.refine import laplacian_basis, reflective_symmetry, refine_point_map
 
         keep_s, pos_s, face_s = model._refinable(src)
         compact_t = np.cumsum(tgt.keep) - 1
-        k_start, k_end, step = ZOOMOUT_K
-        basis_s = laplacian_basis(pos_s, face_s, k_end, unit_area=True)
+        basis_s = laplacian_basis(pos_s, face_s, ZOOMOUT_K[1], unit_area=True)
         if tgt.basis is None:
-            tgt.basis = laplacian_basis(tgt.pos, tgt.face, k_end, unit_area=True)
-        first = compact_t[start[keep_s]]
-        if refine == "zoomout":
-            out = zoomout(first, basis_s, tgt.basis, k_start, k_end, step)
-        else:
-            from torch_acs.refine import reflective_symmetry, symmetric_zoomout
+            tgt.basis = laplacian_basis(tgt.pos, tgt.face, ZOOMOUT_K[1], unit_area=True)
 
+        def target_symmetry():
             if tgt.symmetry is None:
-                tgt.symmetry = reflective_symmetry(tgt.pos, tgt.face, k=k_end)
-            out = symmetric_zoomout(first, pos_s, face_s, tgt.pos, tgt.face, tgt.symmetry,
-                                    basis_s, tgt.basis, k_start, k_end, step)
+                tgt.symmetry = reflective_symmetry(tgt.pos, tgt.face, k=ZOOMOUT_K[1])
+            return tgt.symmetry
+
+        out = refine_point_map(refine, compact_t[start[keep_s]], (pos_s, face_s, basis_s),
+                               (tgt.pos, tgt.face, tgt.basis), target_symmetry, *ZOOMOUT_K)
         # source vertices in no face of the network's input keep the class map
         start[keep_s] = np.flatnonzero(tgt.keep)[out]
     return torch.from_numpy(tgt.as_given[start])[src_index]

@@ -720,29 +720,22 @@ class CorrespondenceModel(torch.nn.Module):
             self._warn_if_posed_unlike_training(shape, pred, reference)
         if refine is None:
             return pred[index]
-        from torch_acs.refine import laplacian_basis, zoomout
+        from torch_acs.refine import laplacian_basis, refine_point_map
 
         start_map = pred.numpy().copy()
         keep, pos, face = self._refinable(shape)
-        ref_basis = self._reference_basis(reference)
+        _, ref = self._reference(reference)
         basis = laplacian_basis(pos, face, ZOOMOUT_K[1], unit_area=True)
-        start, end, step = ZOOMOUT_K
-        if refine == "zoomout":
-            out = zoomout(start_map[keep], basis, ref_basis, start, end, step)
-        else:
-            from torch_acs.refine import symmetric_zoomout
-
-            _, ref = self._reference(reference)
-            out = symmetric_zoomout(start_map[keep], pos, face, ref.pos, ref.face,
-                                    self._reference_symmetry(reference), basis, ref_basis,
-                                    start, end, step)
+        out = refine_point_map(refine, start_map[keep], (pos, face, basis),
+                               (ref.pos, ref.face, self._reference_basis(reference)),
+                               lambda: self._reference_symmetry(reference), *ZOOMOUT_K)
         start_map[keep] = out
         return torch.from_numpy(start_map)[index]
 
     def _check_refine(self, refine) -> None:
-        if refine not in (None, "zoomout", "symmetric-zoomout"):
-            raise ValueError(f"refine must be None, 'zoomout' or 'symmetric-zoomout', got "
-                             f"{refine!r}")
+        from torch_acs.refine import check_refinement
+
+        check_refinement(refine)
 
     def _check_orient(self, orient) -> None:
         if orient not in (False, True, "auto", "upright"):
