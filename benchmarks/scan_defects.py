@@ -27,6 +27,9 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
   each coordinate and stored in float32; mapped with the model's default
   (``welded``: ``weld_tolerance``) and with ``weld_tolerance=0`` (``exact
   weld``: only identical positions are one vertex);
+- ``noise s=S``: every vertex moved along its (area-weighted) normal by a
+  seeded Gaussian offset of standard deviation ``S`` metres, for each ``S`` of
+  ``--noise`` (a scanner's depth noise; same triangulation, same labels);
 - ``partial V views``: what ``V`` orthographic views spaced evenly about the
   vertical axis (the first at a seeded random turn) record together, the faces
   each view sees front-on and unoccluded
@@ -118,6 +121,16 @@ def triangle_soup(pos: np.ndarray, face: np.ndarray, jitter: float, seed: int):
     return corners, np.arange(face.size).reshape(-1, 3)
 
 
+def with_normal_noise(pos: np.ndarray, face: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    """``[N, 3]``: every vertex moved along its area-weighted unit normal by a
+    seeded Gaussian offset of standard deviation ``sigma``."""
+    from torch_acs.geometry.mesh import vertex_normals
+
+    normals = vertex_normals(pos, face)
+    offsets = np.random.default_rng(seed).normal(0.0, sigma, len(pos))
+    return pos + offsets[:, None] * normals
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--shapes", type=int, nargs="+", default=list(range(80, 90)),
@@ -133,9 +146,11 @@ def main(argv=None):
                    help="partial scans are also mapped with max_hole_perimeter = this")
     p.add_argument("--fin-height", type=float, default=0.03)
     p.add_argument("--soup-jitter", type=float, default=1e-7)
+    p.add_argument("--noise", type=float, nargs="+", default=[0.001, 0.003, 0.01],
+                   help="normal noise: standard deviations in metres")
     p.add_argument("--defects", nargs="+",
-                   choices=["holes", "debris", "partial", "fin", "soup"],
-                   default=["holes", "debris", "partial", "fin", "soup"])
+                   choices=["holes", "debris", "partial", "fin", "soup", "noise"],
+                   default=["holes", "debris", "partial", "fin", "soup", "noise"])
     p.add_argument("--hole-filling", choices=["fan", "ears"], default=None,
                    help="the model's hole_filling (default: the model's own)")
     p.add_argument("--max-hole-perimeter", type=float, default=None,
@@ -236,6 +251,10 @@ def main(argv=None):
                 key = "soup " + ("welded" if weld else "exact weld")
                 row["mean_error"][key] = run(key, name, soup_pos, soup_face,
                                              labels[face.ravel()], weld=weld)
+        for sigma in args.noise if "noise" in args.defects else ():
+            noisy = with_normal_noise(pos, face, sigma, args.seed + index)
+            row["mean_error"][f"noise s={sigma:g}"] = run(f"noise s={sigma:g}", name, noisy,
+                                                          face, labels)
         per_shape.append(row)
     model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance = defaults
     rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
@@ -248,6 +267,7 @@ def main(argv=None):
               "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
               "views": args.views, "partial_limit": args.partial_limit,
               "fin_height": args.fin_height, "soup_jitter": args.soup_jitter,
+              "noise": args.noise,
               "defects": args.defects, "weights": args.weights,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,

@@ -370,6 +370,22 @@ def test_a_single_view_scan_is_closed_and_named_partial(model, unseen):
     assert any("longer stayed open" in n and "a large part" in n for n in notes)
 
 
+def test_normal_noise_moves_each_vertex_along_its_normal():
+    """On a sphere the normals are radial (within the triangulation's 1 %): the
+    offsets are the radii minus one, seeded, with the requested spread."""
+    from benchmarks.scan_defects import with_normal_noise
+    from torch_acs.geometry.primitives import icosphere
+
+    pos, face = icosphere(4)
+    noisy = with_normal_noise(pos, face, 0.01, seed=3)
+    radial = np.linalg.norm(noisy, axis=1) - 1.0
+    tangential = np.linalg.norm(np.cross(noisy, pos), axis=1)
+    assert np.all(tangential <= 0.01 * np.abs(radial) + 1e-12)
+    assert 0.009 < radial.std() < 0.011 and abs(radial.mean()) < 0.001
+    np.testing.assert_array_equal(noisy, with_normal_noise(pos, face, 0.01, seed=3))
+    assert not np.array_equal(noisy, with_normal_noise(pos, face, 0.01, seed=4))
+
+
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,
                                                                        geodesic):
     """A 3.9 cm sphere of debris (a scanned prop) beside the unseen shape: it is left
@@ -473,17 +489,18 @@ def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path
     assert row["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
     out = tmp_path / "defects.json"
     scan_defects.main(["--shapes", "85", "--hole-radius", "0.06", "--views", "4",
-                       "--out", str(out)])
+                       "--noise", "0.003", "--out", str(out)])
     result = json.loads(out.read_text())
     errors = result["per_shape"][0]["mean_error"]
     assert set(errors) == {"closed", "holes r=0.06 filled", "holes r=0.06 open",
                            "partial 4 views", "partial 4 views, rims over 2 sqrt(area) open",
                            "debris left out", "debris kept", "fin left out", "fin kept",
-                           "soup welded", "soup exact weld"}
+                           "soup welded", "soup exact weld", "noise s=0.003"}
     assert errors["holes r=0.06 filled"] < errors["holes r=0.06 open"]
     assert errors["fin left out"] == pytest.approx(errors["closed"], abs=1e-9)
     assert errors["soup welded"] < errors["closed"] + 0.003 < errors["soup exact weld"] - 0.2
     assert errors["partial 4 views"] < errors["closed"] + 0.01
+    assert errors["noise s=0.003"] < errors["closed"] + 0.005  # measured 0.0115 vs 0.0100
     assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])
 
 
