@@ -504,6 +504,39 @@ def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path
     assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])
 
 
+def test_a_reference_file_is_read_once_and_again_when_it_changes(model, template, unseen,
+                                                                 tmp_path, monkeypatch):
+    """``predict(..., reference=path, refine=...)`` asks for the reference several
+    times (basis, warnings, the map's target): the file is read once, gives the
+    map of the same mesh passed as ``Data``, and is read again once rewritten."""
+    import os
+
+    from torch_acs.io import read_mesh
+    from torch_acs.pretrained import model as model_module
+
+    path = tmp_path / "template.off"
+    write_off(path, template.pos.double(), template.face.t())
+    reads = []
+    real_read = model_module._read
+
+    def counted(p):
+        reads.append(p)
+        return real_read(p)
+
+    monkeypatch.setattr(model_module, "_read", counted)
+    mesh, _ = unseen
+    by_path = model.predict(mesh, refine="zoomout", reference=path)
+    assert len(reads) == 1
+    given = read_mesh(path, dtype=torch.float64)
+    assert torch.equal(by_path, model.predict(mesh, refine="zoomout", reference=given))
+    model._reference(path)
+    assert len(reads) == 1
+    stat = os.stat(path)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10 ** 9))
+    model._reference(path)
+    assert len(reads) == 2
+
+
 def test_layout_type_and_batch_errors_name_the_fix(model, template):
     from torch_geometric.data import Batch
 

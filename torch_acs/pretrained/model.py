@@ -919,7 +919,9 @@ class CorrespondenceModel(torch.nn.Module):
 
     def _reference(self, reference: Optional[MeshLike]):
         """``(key, Data)`` of the reference mesh; the default FAUST template is read
-        once per model (keyed by its location), others are keyed by their content."""
+        once per model (keyed by its location), a file once while its path, size
+        and modification time stay the same; all but the default are keyed by
+        their content."""
         if reference is None:
             from torch_acs.datasets.faust import default_faust_root, load_faust_mesh
 
@@ -930,7 +932,12 @@ class CorrespondenceModel(torch.nn.Module):
             reference = self._ref_mesh[1]
         else:
             if not isinstance(reference, Data):
-                reference = _read(reference)
+                stat = os.stat(reference)
+                file_key = (os.path.abspath(reference), stat.st_size, stat.st_mtime_ns)
+                cached = getattr(self, "_ref_file", None)
+                if cached is None or cached[0] != file_key:
+                    self._ref_file = (file_key, _read(reference))
+                reference = self._ref_file[1]
             key = fingerprint((reference.pos, reference.face))
         if reference.num_nodes != self.num_classes:
             raise ValueError(f"the reference has {reference.num_nodes} vertices, the network "
