@@ -30,6 +30,17 @@ Every FAUST test registration of ``--shapes`` is remeshed to about
 - ``noise s=S``: every vertex moved along its (area-weighted) normal by a
   seeded Gaussian offset of standard deviation ``S`` metres, for each ``S`` of
   ``--noise`` (a scanner's depth noise; same triangulation, same labels);
+- ``jitter s=S``: every vertex moved by a seeded Gaussian offset of standard
+  deviation ``S`` metres in each coordinate, for each ``S`` of ``--jitter``:
+  noise off the normal too, whose tangential part skews and can fold the
+  triangles (the normal part is as large as that of ``noise s=S``);
+- ``spikes h=H p=P``: a seeded fraction ``P`` of the vertices (each ``P`` of
+  ``--spikes``), each moved by ``H`` metres (each of ``--spike-height``) along
+  its normal, outwards or inwards at random (a scanner's outliers kept in the
+  mesh); mapped with the model's default (``moved``: spikes above
+  ``max_spike_score`` go to the mean of their neighbours,
+  :func:`torch_acs.geometry.spikes.despiked`) and with
+  ``max_spike_score=None`` (``kept``);
 - ``partial V views``: what ``V`` orthographic views spaced evenly about the
   vertical axis (the first at a seeded random turn) record together, the faces
   each view sees front-on and unoccluded
@@ -131,6 +142,26 @@ def with_normal_noise(pos: np.ndarray, face: np.ndarray, sigma: float, seed: int
     return pos + offsets[:, None] * normals
 
 
+def with_jitter(pos: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    """``[N, 3]``: every coordinate moved by a seeded Gaussian offset of standard
+    deviation ``sigma``."""
+    return pos + np.random.default_rng(seed).normal(0.0, sigma, pos.shape)
+
+
+def with_spikes(pos: np.ndarray, face: np.ndarray, fraction: float, height: float,
+                seed: int):
+    """``(pos [N, 3], moved [M])``: ``M = round(fraction N)`` seeded distinct vertices,
+    each moved by ``height`` along its area-weighted unit normal, with a seeded sign."""
+    from torch_acs.geometry.mesh import vertex_normals
+
+    rng = np.random.default_rng(seed)
+    moved = np.sort(rng.choice(len(pos), int(round(fraction * len(pos))), replace=False))
+    signs = rng.choice([-1.0, 1.0], len(moved))
+    out = pos.copy()
+    out[moved] += (height * signs)[:, None] * vertex_normals(pos, face)[moved]
+    return out, moved
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--shapes", type=int, nargs="+", default=list(range(80, 90)),
@@ -148,13 +179,20 @@ def main(argv=None):
     p.add_argument("--soup-jitter", type=float, default=1e-7)
     p.add_argument("--noise", type=float, nargs="+", default=[0.001, 0.003, 0.01],
                    help="normal noise: standard deviations in metres")
-    p.add_argument("--defects", nargs="+",
-                   choices=["holes", "debris", "partial", "fin", "soup", "noise"],
-                   default=["holes", "debris", "partial", "fin", "soup", "noise"])
+    p.add_argument("--jitter", type=float, nargs="+", default=[0.001, 0.003],
+                   help="isotropic noise: standard deviations in metres per coordinate")
+    p.add_argument("--spikes", type=float, nargs="+", default=[0.01, 0.05],
+                   help="spikes: fractions of the vertices moved")
+    p.add_argument("--spike-height", type=float, nargs="+", default=[0.05, 0.1],
+                   help="spikes: heights in metres")
+    defects = ["holes", "debris", "partial", "fin", "soup", "noise", "jitter", "spikes"]
+    p.add_argument("--defects", nargs="+", choices=defects, default=defects)
     p.add_argument("--hole-filling", choices=["fan", "ears"], default=None,
                    help="the model's hole_filling (default: the model's own)")
     p.add_argument("--max-hole-perimeter", type=float, default=None,
                    help="the model's default max_hole_perimeter (default: the model's own)")
+    p.add_argument("--max-spike-score", type=float, default=None,
+                   help="the model's default max_spike_score (default: the model's own)")
     p.add_argument("--weights", default=None,
                    help="weights file of another model (default: the shipped one)")
     p.add_argument("--seed", type=int, default=0)
@@ -175,16 +213,21 @@ def main(argv=None):
         model.hole_filling = args.hole_filling
     if args.max_hole_perimeter is not None:
         model.max_hole_perimeter = args.max_hole_perimeter
-    defaults = model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance
+    if args.max_spike_score is not None:
+        model.max_spike_score = args.max_spike_score
+    defaults = (model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance,
+                model.max_spike_score)
     _, template = model._reference(None)
     geodesic = GeodesicDistances(template.pos, template.face, progress=False)
     collected, per_shape, seconds = {}, [], []
 
-    def run(key, name, pos, face, target, body=None, fill=True, drop=True, weld=True):
+    def run(key, name, pos, face, target, body=None, fill=True, drop=True, weld=True,
+            despike=True):
         model.max_hole_perimeter = (defaults[0] if fill is True else None if fill is False
                                     else fill)
         model.min_piece_area = defaults[1] if drop else None
         model.weld_tolerance = defaults[2] if weld else 0.0
+        model.max_spike_score = defaults[3] if despike else None
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -255,8 +298,21 @@ def main(argv=None):
             noisy = with_normal_noise(pos, face, sigma, args.seed + index)
             row["mean_error"][f"noise s={sigma:g}"] = run(f"noise s={sigma:g}", name, noisy,
                                                           face, labels)
+        for sigma in args.jitter if "jitter" in args.defects else ():
+            jittered = with_jitter(pos, sigma, args.seed + index)
+            row["mean_error"][f"jitter s={sigma:g}"] = run(f"jitter s={sigma:g}", name,
+                                                           jittered, face, labels)
+        for height in args.spike_height if "spikes" in args.defects else ():
+            for fraction in args.spikes:
+                spiked, _ = with_spikes(pos, face, fraction, height, args.seed + index)
+                for despike in (True, False):
+                    key = f"spikes h={height:g} p={fraction:g} " + ("moved" if despike
+                                                                    else "kept")
+                    row["mean_error"][key] = run(key, name, spiked, face, labels,
+                                                 despike=despike)
         per_shape.append(row)
-    model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance = defaults
+    (model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance,
+     model.max_spike_score) = defaults
     rows = {key: princeton_scores(torch.cat(preds), torch.cat(targets), geodesic)
             for key, (preds, targets) in collected.items()}
     for key, r in rows.items():
@@ -267,7 +323,8 @@ def main(argv=None):
               "hole_spacing": args.hole_spacing, "debris_radius": args.debris_radius,
               "views": args.views, "partial_limit": args.partial_limit,
               "fin_height": args.fin_height, "soup_jitter": args.soup_jitter,
-              "noise": args.noise,
+              "noise": args.noise, "jitter": args.jitter, "spikes": args.spikes,
+              "spike_height": args.spike_height,
               "defects": args.defects, "weights": args.weights,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,

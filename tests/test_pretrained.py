@@ -386,6 +386,38 @@ def test_normal_noise_moves_each_vertex_along_its_normal():
     assert not np.array_equal(noisy, with_normal_noise(pos, face, 0.01, seed=4))
 
 
+def test_spikes_are_moved_before_the_features(model, unseen, geodesic):
+    """1 % of the vertices lifted along their normals by 13 cm (10 cm before the
+    fixture's scaling by 1.3): moved back to their neighbours' mean, with a
+    warning, the map stays that of the clean mesh; kept, it is several times
+    worse (measured: clean 0.0100, moved 0.0103, kept 0.0968)."""
+    import warnings
+
+    from benchmarks.scan_defects import with_spikes
+    from torch_acs.geometry.spikes import SPIKE_SCORE
+
+    mesh, labels = unseen
+    spiked, lifted = with_spikes(mesh.pos.double().numpy(), mesh.face.numpy().T, 0.01, 0.13,
+                                 seed=0)
+    spiked = Data(pos=torch.tensor(spiked, dtype=torch.float32), face=mesh.face)
+    with pytest.warns(UserWarning, match=r"%d vertices.* stand out of the surface as spikes"
+                      % len(lifted)):
+        moved = scored(model.predict(spiked), labels, geodesic, "spikes moved")[0]
+    clean = scored(model.predict(mesh), labels, geodesic, "clean")[0]
+    model.max_spike_score = None
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            kept = scored(model.predict(spiked), labels, geodesic, "spikes kept")[0]
+    finally:
+        model.max_spike_score = SPIKE_SCORE
+    assert not any("spikes" in str(w.message) for w in caught)
+    assert moved["mean_error"] < clean["mean_error"] + 0.004
+    assert kept["mean_error"] > moved["mean_error"] + 0.02
+    with pytest.raises(ValueError, match="max_spike_score must be positive"):
+        type(model)(model.net, model.config.to_dict(), max_spike_score=0)
+
+
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,
                                                                        geodesic):
     """A 3.9 cm sphere of debris (a scanned prop) beside the unseen shape: it is left
@@ -489,18 +521,22 @@ def test_benchmark_commands_score_what_predict_returns(model, geodesic, tmp_path
     assert row["mean_error"] == pytest.approx(direct["mean_error"], abs=1e-9)
     out = tmp_path / "defects.json"
     scan_defects.main(["--shapes", "85", "--hole-radius", "0.06", "--views", "4",
-                       "--noise", "0.003", "--out", str(out)])
+                       "--noise", "0.003", "--jitter", "0.003", "--spikes", "0.01",
+                       "--spike-height", "0.1", "--out", str(out)])
     result = json.loads(out.read_text())
     errors = result["per_shape"][0]["mean_error"]
     assert set(errors) == {"closed", "holes r=0.06 filled", "holes r=0.06 open",
                            "partial 4 views", "partial 4 views, rims over 2 sqrt(area) open",
                            "debris left out", "debris kept", "fin left out", "fin kept",
-                           "soup welded", "soup exact weld", "noise s=0.003"}
+                           "soup welded", "soup exact weld", "noise s=0.003", "jitter s=0.003",
+                           "spikes h=0.1 p=0.01 moved", "spikes h=0.1 p=0.01 kept"}
     assert errors["holes r=0.06 filled"] < errors["holes r=0.06 open"]
     assert errors["fin left out"] == pytest.approx(errors["closed"], abs=1e-9)
     assert errors["soup welded"] < errors["closed"] + 0.003 < errors["soup exact weld"] - 0.2
     assert errors["partial 4 views"] < errors["closed"] + 0.01
     assert errors["noise s=0.003"] < errors["closed"] + 0.005  # measured 0.0115 vs 0.0100
+    assert errors["jitter s=0.003"] < errors["closed"] + 0.005  # measured 0.0103
+    assert (errors["spikes h=0.1 p=0.01 moved"] + 0.02 < errors["spikes h=0.1 p=0.01 kept"])
     assert result["rows"]["closed"]["mean_error"] == pytest.approx(errors["closed"])
 
 

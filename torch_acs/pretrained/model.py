@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import Data
 
+from torch_acs.geometry.spikes import SPIKE_HEIGHT, SPIKE_SCORE
 from torch_acs.utils.files import atomic_save, caller_stacklevel, fingerprint
 
 __all__ = ["CorrespondenceModel", "faust_correspondence", "faust_acscnn_paper", "load_weights",
@@ -307,13 +308,25 @@ class CorrespondenceModel(torch.nn.Module):
             one position always are: files that write every triangle with its
             own corners (STL) can round them apart. ``0`` welds identical
             positions only. (default: :data:`WELD_TOLERANCE`)
+        max_spike_score (float, optional): Vertices that stand out of the
+            surface by more than this many times the spread of their
+            neighbours and by more than
+            :data:`~torch_acs.geometry.spikes.SPIKE_HEIGHT` median edge
+            lengths (a scanner's outliers kept in the mesh) are moved to the
+            mean of their neighbours for the network's input and the
+            refinement's basis, with a :class:`~torch_acs.geometry.MeshWarning`,
+            and get the map there (:func:`~torch_acs.geometry.spikes.despiked`).
+            ``None`` keeps them. (default:
+            :data:`~torch_acs.geometry.spikes.SPIKE_SCORE`; README, "Depth
+            noise, jitter and spikes")
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
                  info: Optional[Dict[str, Any]] = None,
                  max_hole_perimeter: Optional[float] = float("inf"),
                  min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears",
-                 weld_tolerance: Optional[float] = None):
+                 weld_tolerance: Optional[float] = None,
+                 max_spike_score: Optional[float] = SPIKE_SCORE):
         super().__init__()
         from torch_acs.experiment import RunConfig
 
@@ -330,6 +343,9 @@ class CorrespondenceModel(torch.nn.Module):
             raise ValueError(f"weld_tolerance is a fraction of the bounding-box diagonal in "
                              f"[0, 0.01), got {weld_tolerance!r}")
         self.weld_tolerance = weld_tolerance
+        if max_spike_score is not None and not max_spike_score > 0:
+            raise ValueError(f"max_spike_score must be positive or None, got {max_spike_score!r}")
+        self.max_spike_score = max_spike_score
         self.remesh_cache = None
 
     @property
@@ -433,7 +449,7 @@ class CorrespondenceModel(torch.nn.Module):
 
         method = self.hole_filling if method is None else method
         digest = hashlib.sha256(repr((fill, self.min_piece_area, self.max_hole_perimeter,
-                                      method)).encode())
+                                      method, self.max_spike_score)).encode())
         digest.update(np.ascontiguousarray(pos, dtype=np.float64).tobytes())
         digest.update(np.ascontiguousarray(face, dtype=np.int64).tobytes())
         key = (digest.digest(), np.shape(pos), np.shape(face))
@@ -448,14 +464,17 @@ class CorrespondenceModel(torch.nn.Module):
         """:meth:`_repaired` without the memory."""
         from torch_acs.geometry.holes import boundary_loops, loop_length, repaired_surface
 
+        notes = []
+        if self.max_spike_score is not None:
+            pos, note = self._despiked(pos, face)
+            notes += note
         if not fill:
             if self.min_piece_area is None:
-                return pos, face, []
+                return pos, face, notes
             out = repaired_surface(pos, face, self.min_piece_area, None)
         else:
             out = repaired_surface(pos, face, self.min_piece_area, self.max_hole_perimeter,
                                    method=method)
-        notes = []
         large = large_pieces(pos, face)
         if large > 1:
             notes.append(
@@ -514,6 +533,22 @@ class CorrespondenceModel(torch.nn.Module):
                          f"level)")
             notes.append(note)
         return out.pos, out.face, notes
+
+    def _despiked(self, pos: np.ndarray, face: np.ndarray):
+        """``(pos, notes)``: ``pos`` with the spikes above ``max_spike_score`` moved."""
+        from torch_acs.geometry.spikes import despiked
+        from torch_acs.geometry.validation import describe_indices
+
+        out = despiked(pos, face, self.max_spike_score)
+        if not len(out.moved):
+            return pos, []
+        return out.pos, [
+            f"{describe_indices(out.moved, 'vertices')} of the mesh stand out of the surface "
+            f"as spikes (farther from their neighbours' mean than {self.max_spike_score:g} "
+            f"times the neighbours' spread and {SPIKE_HEIGHT:g} median edge lengths: a "
+            f"scanner's outliers) and were moved "
+            f"to the mean of their neighbours for the network's input; each gets the map "
+            f"there (max_spike_score=None keeps them)"]
 
     def _canonical(self, mesh: MeshLike, warn: bool = True):
         """:func:`~torch_acs.geometry.canonical.canonical_mesh` of ``mesh``, after
@@ -775,7 +810,8 @@ class CorrespondenceModel(torch.nn.Module):
         FAUST_r test shapes 0.0263 mean error with open rims, 0.0198 capped,
         the class map 0.0224)."""
         pos = shape.pos.double().numpy()
-        face_c = self._repaired(pos, shape.face.numpy().T, method="ears")[1]
+        repaired_pos, face_c, _ = self._repaired(pos, shape.face.numpy().T, method="ears")
+        pos = repaired_pos[:len(pos)]  # the spikes moved; hole caps add no vertex
         face_c = face_c[(face_c < len(pos)).all(axis=1)]  # no cap around a new centre
         keep = np.zeros(shape.num_nodes, dtype=bool)
         keep[face_c.ravel()] = True
@@ -975,7 +1011,8 @@ class CorrespondenceModel(torch.nn.Module):
         return ", ".join(shown + [f"max_hole_perimeter={self.max_hole_perimeter!r}",
                                   f"min_piece_area={self.min_piece_area!r}",
                                   f"hole_filling={self.hole_filling!r}",
-                                  f"weld_tolerance={self.weld_tolerance!r}"])
+                                  f"weld_tolerance={self.weld_tolerance!r}",
+                                  f"max_spike_score={self.max_spike_score!r}"])
 
 
 def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: Dict[str, Any],
