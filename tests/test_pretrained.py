@@ -416,6 +416,13 @@ def test_spikes_are_moved_before_the_features(model, unseen, geodesic):
     assert kept["mean_error"] > moved["mean_error"] + 0.02
     with pytest.raises(ValueError, match="max_spike_score must be positive"):
         type(model)(model.net, model.config.to_dict(), max_spike_score=0)
+    shape, _ = model._canonical_shape(spiked, warn=False)
+    keep, pos, _ = model._refinable(shape)  # a refinement's basis sees the moved positions
+    from torch_acs.geometry.spikes import despiked
+
+    expected = despiked(shape.pos.double().numpy(), shape.face.numpy().T)
+    assert len(expected.moved) == len(lifted) and keep.all()
+    np.testing.assert_allclose(pos, expected.pos)
 
 
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,

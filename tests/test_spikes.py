@@ -121,3 +121,32 @@ def test_clean_body_meshes_have_no_spikes():
         highest = max(offset.max(), robust.max()) / edge
         assert highest < 0.85 * SPIKE_HEIGHT, len(p)
         assert len(despiked(p, f).moved) == 0
+
+
+def test_a_mesh_of_spikes_is_left_as_it_is_and_repeated_vertices_add_no_neighbour():
+    """Every vertex of a tetrahedron passes loose bounds (score 1.41, 0.82 edges): none
+    has a neighbour to take a mean from, so none moves (moving all at once to the
+    others' old positions would turn it inside out). A face repeating a vertex adds
+    no self-edge to the rings."""
+    pos = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]])
+    face = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
+    out = despiked(pos, face, max_score=1.0, min_height=0.5)
+    assert len(out.moved) == 0
+    np.testing.assert_array_equal(out.pos, pos)
+    sphere, sphere_face = icosphere(2)
+    degenerate = np.concatenate([sphere_face, [[0, 0, sphere_face[0, 1]]]])
+    np.testing.assert_allclose(spike_scores(sphere, degenerate), spike_scores(sphere, sphere_face))
+
+
+def test_a_cluster_of_spikes_is_taken_apart_over_the_passes():
+    """A vertex and its whole ring lifted: the centre, level with its ring, is no
+    spike until the ring's vertices have gone to the mean of their clean
+    neighbours; the next pass finds it and puts it in the plane too."""
+    pos, face = flat_grid(n=11, spacing=0.5)
+    centre = 60
+    ring = np.setdiff1d(np.unique(face[(face == centre).any(axis=1)]), [centre])
+    lifted = pos.copy()
+    lifted[np.append(ring, centre), 2] = 3.0
+    out = despiked(lifted, face)
+    np.testing.assert_array_equal(out.moved, np.sort(np.append(ring, centre)))
+    assert np.abs(out.pos[:, 2]).max() < 1e-12  # back in the plane

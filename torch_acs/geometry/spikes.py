@@ -9,8 +9,8 @@ from .mesh import mesh_edges, vertex_adjacency
 
 #: A vertex is a spike when its distance from the centre of its neighbours exceeds
 #: this many times their spread about that centre (:func:`spike_scores`) and
-#: :data:`SPIKE_HEIGHT` median edge lengths of the mesh. A vertex lifted off its
-#: neighbours by twice the local edge length scores about 2 and 3.8 at four. On
+#: :data:`SPIKE_HEIGHT` median edge lengths of the mesh. A vertex of a regular
+#: valence-6 ring lifted by two edge lengths scores 2, by four 4. On
 #: clean bodies the scores reach 1.0-1.2 on FAUST's registrations, 1.3-3.1 on
 #: their remeshes to 3000 vertices and 2.1 on SCAPE's poses: the highest are
 #: valence-3 finger and toe tips, a narrow ring with the tip one edge beyond it,
@@ -25,6 +25,14 @@ SPIKE_SCORE = 1.5
 SPIKE_HEIGHT = 1.75
 
 
+def _edges(face: np.ndarray, num_nodes: int) -> np.ndarray:
+    """:func:`~torch_acs.geometry.mesh.mesh_edges` without the self-edges of faces
+    that repeat a vertex; also their count of faces."""
+    edges, _, count = mesh_edges(face, num_nodes)
+    proper = edges[:, 0] != edges[:, 1]
+    return edges[proper], count[proper]
+
+
 def ring_offsets(pos: np.ndarray, face: np.ndarray, ignore: Optional[np.ndarray] = None):
     """``(offset [N], spread [N])``: for every vertex ``v`` with neighbours ``j``
     (the vertices it shares an edge with), ``|p_v - c_v|`` with ``c_v`` the mean
@@ -36,7 +44,7 @@ def ring_offsets(pos: np.ndarray, face: np.ndarray, ignore: Optional[np.ndarray]
     """
     pos = np.asarray(pos, dtype=np.float64)
     n = len(pos)
-    edges, _, _ = mesh_edges(face, n)
+    edges, _ = _edges(face, n)
     d = pos[edges[:, 1]] - pos[edges[:, 0]]  # differences, exact far from the origin too
     length2 = (d * d).sum(axis=1)
     keep = np.ones(n) if ignore is None else (~np.asarray(ignore, dtype=bool)).astype(float)
@@ -103,23 +111,26 @@ def despiked(pos: np.ndarray, face: np.ndarray, max_score: float = SPIKE_SCORE,
     """The mesh with every spike (:func:`spike_scores` above ``max_score`` and the
     distance from its neighbours' centre above ``min_height`` times the median
     edge length of the mesh) moved
-    to the mean of its neighbours that are not spikes (of all its neighbours
-    where every one is). Only interior vertices are candidates: a vertex on
-    a boundary edge (one face) has its neighbours on one side, and a thin
-    triangle jutting out of a rim would fold flat.
+    to the mean of its neighbours that are not spikes. A spike whose neighbours
+    are all spikes goes to the mean of those already moved, once some are (a
+    cluster is filled in from its edge); one that never gets such a neighbour
+    stays where it is and is not in ``moved``. Only interior vertices are
+    candidates: a vertex on a boundary edge (one face) has its neighbours on
+    one side, and a thin triangle jutting out of a rim would fold flat.
 
     Neighbouring spikes raise each other's centre and spread: a vertex counts as
     a spike where it passes both bounds either with its whole ring or with the
     ring left without the suspects, the vertices scoring over half of
     ``max_score`` (:func:`ring_offsets` with ``ignore``). The scores are computed
-    again after each move, ``passes`` times at most; a vertex once moved stays a
-    spike (its neighbours' rings leave it out). The triangulation is unchanged.
+    again after each move, ``passes`` times at most; a vertex found once is not
+    tested again, and the rings without suspects leave it out. The
+    triangulation is unchanged.
     """
     if not max_score > 0:
         raise ValueError(f"max_score must be positive, got {max_score!r}")
     pos = np.array(pos, dtype=np.float64)
     face = np.asarray(face, dtype=np.int64).reshape(-1, 3)
-    edges, _, count = mesh_edges(face, len(pos))
+    edges, count = _edges(face, len(pos))
     if not len(edges):
         return Despiked(pos, np.zeros(0, dtype=np.int64))
     ring = vertex_adjacency(edges, len(pos))
@@ -127,6 +138,7 @@ def despiked(pos: np.ndarray, face: np.ndarray, max_score: float = SPIKE_SCORE,
     rim = np.zeros(len(pos), dtype=bool)
     rim[edges[count == 1].ravel()] = True
     spike = np.zeros(len(pos), dtype=bool)
+    moved = spike
     for _ in range(passes):
         new = np.zeros(len(pos), dtype=bool)
         suspect = None
@@ -139,13 +151,16 @@ def despiked(pos: np.ndarray, face: np.ndarray, max_score: float = SPIKE_SCORE,
         if not new.any():
             break
         spike |= new
-        clean = (~spike).astype(np.float64)
-        clean_count = ring @ clean
-        clean_sum = ring @ (pos * clean[:, None])
-        all_count = np.asarray(ring.sum(axis=1)).ravel()
-        all_sum = ring @ pos
-        use_clean = clean_count > 0
-        target = np.where(use_clean[:, None], clean_sum / np.maximum(clean_count, 1)[:, None],
-                          all_sum / np.maximum(all_count, 1)[:, None])
-        pos[spike] = target[spike]
-    return Despiked(pos, np.flatnonzero(spike))
+        placed = ~spike
+        todo = spike.copy()
+        while todo.any():  # from the clean vertices inwards
+            weight = placed.astype(np.float64)
+            count_placed = ring @ weight
+            ready = todo & (count_placed > 0)
+            if not ready.any():
+                break
+            pos[ready] = (ring @ (pos * weight[:, None]))[ready] / count_placed[ready, None]
+            placed |= ready
+            todo &= ~ready
+        moved = spike & placed
+    return Despiked(pos, np.flatnonzero(moved))

@@ -391,7 +391,9 @@ class CorrespondenceModel(torch.nn.Module):
         vertex of ``mesh``. Vertices in no face get the map of their closest
         surface point, with a :class:`~torch_acs.geometry.MeshWarning`.
 
-        Then pieces smaller than ``min_piece_area`` lose their faces (their
+        Then spikes (vertices standing out of the surface, ``max_spike_score``)
+        are moved to the mean of their neighbours, pieces smaller than
+        ``min_piece_area`` lose their faces (their
         vertices are mapped like vertices in no face) and holes up to
         ``max_hole_perimeter`` are closed (where holes touch at a vertex, the
         smaller fans of faces there are left out first:
@@ -435,7 +437,8 @@ class CorrespondenceModel(torch.nn.Module):
 
     def _repaired(self, pos: np.ndarray, face: np.ndarray, fill: bool = True,
                   method: Optional[str] = None):
-        """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]``, ``face [F, 3]``
+        """``(pos, face, notes)``: the canonical mesh ``pos [N, 3]`` (its spikes
+        moved, :meth:`_despiked`), ``face [F, 3]``
         without the faces of pieces smaller than ``min_piece_area`` (their
         vertices stay, in no face) and, if ``fill``, with the holes up to
         ``max_hole_perimeter`` closed by ``method`` (default ``hole_filling``;
@@ -537,18 +540,17 @@ class CorrespondenceModel(torch.nn.Module):
     def _despiked(self, pos: np.ndarray, face: np.ndarray):
         """``(pos, notes)``: ``pos`` with the spikes above ``max_spike_score`` moved."""
         from torch_acs.geometry.spikes import despiked
-        from torch_acs.geometry.validation import describe_indices
 
         out = despiked(pos, face, self.max_spike_score)
         if not len(out.moved):
             return pos, []
         return out.pos, [
-            f"{describe_indices(out.moved, 'vertices')} of the mesh stand out of the surface "
-            f"as spikes (farther from their neighbours' mean than {self.max_spike_score:g} "
-            f"times the neighbours' spread and {SPIKE_HEIGHT:g} median edge lengths: a "
-            f"scanner's outliers) and were moved "
-            f"to the mean of their neighbours for the network's input; each gets the map "
-            f"there (max_spike_score=None keeps them)"]
+            f"{len(out.moved)} vertices of the mesh stand out of the surface as spikes "
+            f"(farther from their neighbours' mean than {self.max_spike_score:g} times the "
+            f"neighbours' spread and {SPIKE_HEIGHT:g} median edge lengths: a scanner's "
+            f"outliers) and were moved to the mean of their neighbours for the network's "
+            f"input and a refinement's basis; each gets the map there (which ones: "
+            f"torch_acs.geometry.spikes.despiked; max_spike_score=None keeps them)"]
 
     def _canonical(self, mesh: MeshLike, warn: bool = True):
         """:func:`~torch_acs.geometry.canonical.canonical_mesh` of ``mesh``, after
@@ -801,11 +803,12 @@ class CorrespondenceModel(torch.nn.Module):
         canonical ``shape`` that a spectral refinement moves (those in a face of
         the network's input; vertices in no face, and those of small pieces left
         out, have no basis entries and keep the network's map) and that part as
-        a mesh of its own, its holes up to ``max_hole_perimeter`` closed by ear
-        clipping as for the network's input. The caps add no vertex (a hole
-        that only a fan with a new centre would close stays open): the map
-        stays on the vertices as given, while the basis is that of the closed
-        surface, as the other mesh's. Open, the rims make the spectrum of each
+        a mesh of its own, with the network input's repair: spikes moved (the
+        positions are those of the network's input), holes up to
+        ``max_hole_perimeter`` closed by ear clipping. The caps add no vertex (a
+        hole that only a fan with a new centre would close stays open): the map
+        stays on the vertices of ``shape``, while the basis is that of the
+        closed surface, as the other mesh's. Open, the rims make the spectrum of each
         scan its own (README: ZoomOut between 4-view scans of consecutive
         FAUST_r test shapes 0.0263 mean error with open rims, 0.0198 capped,
         the class map 0.0224)."""
