@@ -43,8 +43,12 @@ def ring_offsets(pos: np.ndarray, face: np.ndarray, ignore: Optional[np.ndarray]
     ring that would keep fewer than 3 neighbours, none).
     """
     pos = np.asarray(pos, dtype=np.float64)
+    return _ring_offsets(pos, _edges(face, len(pos))[0], ignore)
+
+
+def _ring_offsets(pos: np.ndarray, edges: np.ndarray, ignore: Optional[np.ndarray]):
+    """:func:`ring_offsets` on the mesh's edges ``[E, 2]`` (of :func:`_edges`)."""
     n = len(pos)
-    edges, _ = _edges(face, n)
     d = pos[edges[:, 1]] - pos[edges[:, 0]]  # differences, exact far from the origin too
     length2 = (d * d).sum(axis=1)
     keep = np.ones(n) if ignore is None else (~np.asarray(ignore, dtype=bool)).astype(float)
@@ -143,7 +147,7 @@ def despiked(pos: np.ndarray, face: np.ndarray, max_score: float = SPIKE_SCORE,
         new = np.zeros(len(pos), dtype=bool)
         suspect = None
         for _ in range(2):  # the whole rings, then the rings without the suspects
-            offset, spread = ring_offsets(pos, face, suspect)
+            offset, spread = _ring_offsets(pos, edges, suspect)
             passing = (spread > 0) & (offset > np.maximum(max_score * spread, height))
             new |= passing
             suspect = spike | (offset > max_score / 2 * spread)
