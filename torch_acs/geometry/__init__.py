@@ -6,7 +6,7 @@ from .holes import (FilledMesh, RepairedSurface, boundary_loops, fill_holes, rep
 from .scans import scanned_faces, view_directions, visible_faces
 from .spikes import SPIKE_SCORE, despiked, spike_scores
 from .validation import MeshWarning, check_mesh, clean_mesh
-from .mesh import (face_areas, face_normals, mesh_edges, signed_dihedral_angles,
+from .mesh import (face_areas, face_normals, face_rows, mesh_edges, signed_dihedral_angles,
                    vertex_masses, vertex_normals)
 
 __all__ = [
@@ -16,6 +16,6 @@ __all__ = [
     "FilledMesh", "RepairedSurface", "boundary_loops", "fill_holes", "repaired_surface",
     "unpinched", "scanned_faces", "view_directions", "visible_faces",
     "SPIKE_SCORE", "despiked", "spike_scores",
-    "face_areas", "face_normals", "mesh_edges", "signed_dihedral_angles",
+    "face_areas", "face_normals", "face_rows", "mesh_edges", "signed_dihedral_angles",
     "vertex_masses", "vertex_normals",
 ]

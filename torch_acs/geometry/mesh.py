@@ -82,6 +82,26 @@ def vertex_masses(pos: np.ndarray, face: np.ndarray, num_nodes: int | None = Non
     return np.bincount(face.ravel(), weights=np.repeat(area / 3.0, 3), minlength=num_nodes)
 
 
+def face_rows(face) -> np.ndarray:
+    """Triangles as a contiguous int64 ``[F, 3]`` array, from ``[F, 3]`` or
+    torch_geometric's ``[3, F]`` (numpy array, torch tensor or nested lists).
+
+    Only a ``3 × 3`` array fits both layouts.  It is read by its type: a
+    torch tensor in torch_geometric's ``[3, F]`` layout (the layout of
+    ``data.face``), anything else as ``[F, 3]``.
+    """
+    is_tensor = hasattr(face, "detach")
+    if is_tensor:
+        face = face.detach().cpu().numpy()
+    face = np.asarray(face)
+    if face.ndim != 2 or 3 not in face.shape:
+        raise ValueError(f"face must be [F, 3] or [3, F], got shape {list(face.shape)}")
+    if face.size and face.dtype.kind not in "iu":
+        raise TypeError(f"face must hold integer vertex indices (got dtype {face.dtype})")
+    columns = face.shape[1] == 3 and not (is_tensor and face.shape[0] == 3)
+    return np.ascontiguousarray(face if columns else face.T, dtype=np.int64)
+
+
 def without_unused_vertices(pos: np.ndarray, face: np.ndarray):
     """``(pos [N', ...], face [F, 3], kept [N'])``: the mesh without the vertices in
     no face, renumbered in their order; ``kept`` are their original indices."""

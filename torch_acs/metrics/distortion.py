@@ -25,8 +25,8 @@ from typing import Union
 import numpy as np
 import torch
 
-from torch_acs.geometry.mesh import mesh_edges
-from torch_acs.metrics.geodesic import _as_numpy, _faces_rows
+from torch_acs.geometry.mesh import face_rows, mesh_edges
+from torch_acs.metrics.geodesic import _as_numpy
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -43,7 +43,7 @@ def tear_fraction(pos: ArrayLike, face: ArrayLike, ref_pos: ArrayLike, pred: Arr
     outside the reference, or a mesh without edges.
     """
     pos, ref_pos = _as_numpy(pos, np.float64), _as_numpy(ref_pos, np.float64)
-    face, pred = _faces_rows(face), _as_numpy(pred, np.int64).ravel()
+    face, pred = face_rows(face), _as_numpy(pred, np.int64).ravel()
     if len(face) == 0:
         raise ValueError(f"face must be a non-empty [F, 3] array, got shape {face.shape}")
     if len(pred) != len(pos):

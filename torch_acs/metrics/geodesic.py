@@ -10,6 +10,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from torch_acs.geometry.mesh import face_rows
+
 PathLike = Union[str, os.PathLike]
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -30,16 +32,6 @@ def _as_numpy(x: ArrayLike, dtype) -> np.ndarray:
     if isinstance(x, torch.Tensor):
         x = x.detach().cpu().numpy()
     return np.ascontiguousarray(np.asarray(x), dtype=dtype)
-
-
-def _faces_rows(face: ArrayLike) -> np.ndarray:
-    """Faces as ``[F, 3]``; PyG's ``[3, F]`` layout is transposed."""
-    face = _as_numpy(face, np.int64)
-    if face.ndim != 2 or 3 not in face.shape:
-        raise ValueError(f'face must be [F, 3] or [3, F], got shape {list(face.shape)}')
-    if face.shape[1] != 3:
-        face = face.T
-    return np.ascontiguousarray(face)
 
 
 def heat_geodesic_matrix(pos: np.ndarray, face: np.ndarray, progress: bool = True,
@@ -122,7 +114,7 @@ class GeodesicDistances:
                  use_cache: bool = True, progress: bool = True, mmap: bool = False,
                  clamp_to_chord: bool = True):
         self.pos = _as_numpy(pos, np.float64)
-        self.face = _faces_rows(face)
+        self.face = face_rows(face)
         if self.pos.ndim != 2 or self.pos.shape[1] != 3:
             raise ValueError(f'pos must be [N, 3], got shape {list(self.pos.shape)}')
         num_nodes = self.pos.shape[0]

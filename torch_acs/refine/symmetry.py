@@ -29,9 +29,9 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from torch_acs.geometry.canonical import signed_volume
-from torch_acs.geometry.mesh import face_normals, mesh_edges, vertex_masses, vertex_normals
-from torch_acs.refine.zoomout import (BasisLike, _as_numpy, _faces_rows,
-                                      laplacian_basis, zoomout)
+from torch_acs.geometry.mesh import (face_normals, face_rows, mesh_edges, vertex_masses,
+                                     vertex_normals)
+from torch_acs.refine.zoomout import BasisLike, _as_numpy, laplacian_basis, zoomout
 
 __all__ = ['reflective_symmetry', 'orientation_reversed', 'reversed_fraction',
            'map_dirichlet_energy', 'symmetric_zoomout', 'consistently_oriented']
@@ -39,7 +39,7 @@ __all__ = ['reflective_symmetry', 'orientation_reversed', 'reversed_fraction',
 
 def _mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
     pos = _as_numpy(pos, np.float64)
-    face = _faces_rows(face)
+    face = face_rows(face)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f'pos must be [N, 3], got shape {list(pos.shape)}')
     if len(face) == 0:
@@ -53,7 +53,7 @@ def consistently_oriented(face, num_nodes: Optional[int] = None) -> bool:
     """Whether every interior edge of the triangulation ``face`` is traversed
     in opposite directions by its two triangles (a consistent winding, which
     the orientation tests below need)."""
-    face = _faces_rows(face)
+    face = face_rows(face)
     directed = np.concatenate([face[:, [0, 1]], face[:, [1, 2]], face[:, [2, 0]]])
     n = int(face.max()) + 1 if num_nodes is None else int(num_nodes)
     code = directed[:, 0] * n + directed[:, 1]

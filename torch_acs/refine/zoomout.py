@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
-from torch_acs.geometry.mesh import vertex_masses
+from torch_acs.geometry.mesh import face_rows, vertex_masses
 
 
 class SpectralBasis(NamedTuple):
@@ -40,15 +40,6 @@ class SpectralBasis(NamedTuple):
     evals: np.ndarray
     evecs: np.ndarray
     mass: np.ndarray
-
-
-def _faces_rows(face) -> np.ndarray:
-    face = np.asarray(face, dtype=np.int64)
-    if face.ndim == 2 and face.shape[0] == 3 and face.shape[1] != 3:
-        face = face.T  # PyG layout [3, F]
-    if face.ndim != 2 or face.shape[1] != 3:
-        raise ValueError(f'face must be [F, 3] or [3, F], got shape {list(face.shape)}')
-    return face
 
 
 def _as_numpy(x, dtype) -> np.ndarray:
@@ -66,7 +57,7 @@ def cotangent_stiffness(pos: np.ndarray, face: np.ndarray) -> sp.csr_matrix:
     Symmetric positive semi-definite, rows sum to zero.
     """
     pos = _as_numpy(pos, np.float64)
-    face = _faces_rows(face)
+    face = face_rows(face)
     p = pos[face]
     e = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
     area = 0.5 * np.linalg.norm(np.cross(e[:, 0], e[:, 1]), axis=1)
@@ -97,7 +88,7 @@ def laplacian_basis(pos, face, k: int, unit_area: bool = False) -> SpectralBasis
         :class:`SpectralBasis`, eigenvectors M-orthonormal, eigenvalues ascending.
     """
     pos = _as_numpy(pos, np.float64)
-    face = _faces_rows(face)
+    face = face_rows(face)
     n = len(pos)
     if unit_area:
         area = vertex_masses(pos, face, n).sum()

@@ -30,6 +30,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from torch_acs.geometry.mesh import face_rows
+
 _UP = {"x": 0, "y": 1, "z": 2}
 
 
@@ -128,10 +130,8 @@ def subdivide_linear(pos: np.ndarray, face: np.ndarray, *attributes: np.ndarray)
 
 def _to_numpy_mesh(pos, face):
     pos = np.asarray(pos.detach().cpu() if hasattr(pos, "detach") else pos, dtype=np.float64)
-    face = np.asarray(face.detach().cpu() if hasattr(face, "detach") else face, dtype=np.int64)
-    if face.ndim == 2 and face.shape[0] == 3 and face.shape[1] != 3:
-        face = face.T  # PyG layout [3, F]
-    if pos.ndim != 2 or pos.shape[1] != 3 or face.ndim != 2 or face.shape[1] != 3:
+    face = face_rows(face)
+    if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"need pos [N, 3] and face [F, 3] (got {pos.shape}, {face.shape})")
     return pos, face
 
