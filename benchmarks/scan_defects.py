@@ -193,6 +193,9 @@ def main(argv=None):
                    help="the model's default max_hole_perimeter (default: the model's own)")
     p.add_argument("--max-spike-score", type=float, default=None,
                    help="the model's default max_spike_score (default: the model's own)")
+    p.add_argument("--smoothing", type=int, default=None,
+                   help="the model's smoothing: Taubin steps of the input positions "
+                        "(default: the model's own, 0)")
     p.add_argument("--weights", default=None,
                    help="weights file of another model (default: the shipped one)")
     p.add_argument("--seed", type=int, default=0)
@@ -215,6 +218,8 @@ def main(argv=None):
         model.max_hole_perimeter = args.max_hole_perimeter
     if args.max_spike_score is not None:
         model.max_spike_score = args.max_spike_score
+    if args.smoothing is not None:
+        model.smoothing = args.smoothing
     defaults = (model.max_hole_perimeter, model.min_piece_area, model.weld_tolerance,
                 model.max_spike_score)
     _, template = model._reference(None)
@@ -325,7 +330,7 @@ def main(argv=None):
               "fin_height": args.fin_height, "soup_jitter": args.soup_jitter,
               "noise": args.noise, "jitter": args.jitter, "spikes": args.spikes,
               "spike_height": args.spike_height,
-              "defects": args.defects, "weights": args.weights,
+              "defects": args.defects, "weights": args.weights, "smoothing": model.smoothing,
               "seed": args.seed, "threads": args.threads, "model": repr(model),
               "seconds_per_map_median": float(np.median(seconds)), "rows": rows,
               "per_shape": per_shape}

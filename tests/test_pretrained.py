@@ -425,6 +425,47 @@ def test_spikes_are_moved_before_the_features(model, unseen, geodesic):
     np.testing.assert_allclose(pos, expected.pos)
 
 
+def test_smoothing_takes_out_noise_of_an_edge_length(model, unseen, geodesic):
+    """Normal noise of σ = 2.6 cm on the unseen shape (3.4 cm edges after the
+    fixture's scaling) spoils the map; 5 Taubin steps of the input positions
+    bring it back near the clean map (measured: clean 0.0100, noisy 0.1258,
+    smoothed 0.0186; smoothing the clean mesh gives 0.0124, hence off by default)."""
+    import warnings
+
+    from benchmarks.scan_defects import with_normal_noise
+    from torch_acs.geometry.smoothing import taubin_smoothed
+    from torch_acs.geometry.spikes import despiked
+
+    mesh, labels = unseen
+    pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
+    noisy = Data(pos=torch.tensor(with_normal_noise(pos, face, 0.026, seed=0),
+                                  dtype=torch.float32), face=mesh.face)
+    assert model.smoothing == 0 and "smoothing=0" in repr(model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = scored(model.predict(noisy), labels, geodesic, "noisy")[0]
+        model.smoothing = 5
+        try:
+            assert "smoothing=5" in repr(model)
+            smoothed = scored(model.predict(noisy), labels, geodesic, "noisy, smoothed")[0]
+            shape, _ = model._canonical_shape(noisy, warn=False)
+            keep, refined_pos, _ = model._refinable(shape)  # a refinement's basis too
+        finally:
+            model.smoothing = 0
+        clean = scored(model.predict(mesh), labels, geodesic, "clean")[0]
+    assert plain["mean_error"] > 0.06 and keep.all()
+    assert smoothed["mean_error"] < min(0.3 * plain["mean_error"], clean["mean_error"] + 0.015)
+    shape_face = shape.face.numpy().T  # smoothed after the spikes are moved (noise this
+    despiked_pos = despiked(shape.pos.double().numpy(), shape_face).pos  # large has some)
+    np.testing.assert_allclose(refined_pos, taubin_smoothed(despiked_pos, shape_face, 5))
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="smoothing must be a whole number"):
+            model.smoothing = bad
+        with pytest.raises(ValueError, match="smoothing must be a whole number"):
+            type(model)(model.net, model.config.to_dict(), smoothing=bad)
+    assert model.smoothing == 0
+
+
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,
                                                                        geodesic):
     """A 3.9 cm sphere of debris (a scanned prop) beside the unseen shape: it is left

@@ -94,7 +94,7 @@ def _target(model, target: Data, orient, remeshes, reference) -> _Target:
     mesh, the options and the model's repair settings, not its weights: after
     changing those in place, set ``model._match_target = None``."""
     repairs = (model.max_hole_perimeter, model.min_piece_area, model.hole_filling,
-               model.weld_tolerance, model.max_spike_score)
+               model.weld_tolerance, model.max_spike_score, model.smoothing)
     given_reference = ((reference.pos, reference.face) if isinstance(reference, Data) else
                        None if reference is None else os.fspath(reference))
     key = fingerprint((target.pos, target.face, orient, remeshes, repairs, given_reference))

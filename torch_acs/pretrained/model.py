@@ -2,6 +2,7 @@
 trained with, so that it runs on any triangle mesh."""
 from __future__ import annotations
 
+import numbers
 import os
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
@@ -319,6 +320,16 @@ class CorrespondenceModel(torch.nn.Module):
             ``None`` keeps them. (default:
             :data:`~torch_acs.geometry.spikes.SPIKE_SCORE`; README, "Depth
             noise, jitter and spikes")
+        smoothing (int, optional): Steps of Taubin's λ|μ smoothing
+            (:func:`~torch_acs.geometry.smoothing.taubin_smoothed`) applied to
+            the positions, after the spikes are moved, for the network's input
+            and the refinement's basis; the map is still that of the vertices
+            as given. For scans whose noise is not small against their edge
+            length (README, "Depth noise, jitter and spikes": on meshes of 12k
+            vertices, normal noise of σ = 10 mm, 0.8 edge lengths, raises the
+            mean error from 0.0110 to 0.0937 without it). ``0`` leaves the
+            positions as they are. (default: ``0``, the setting of every
+            measured figure unless the README says otherwise)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
@@ -326,7 +337,7 @@ class CorrespondenceModel(torch.nn.Module):
                  max_hole_perimeter: Optional[float] = float("inf"),
                  min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears",
                  weld_tolerance: Optional[float] = None,
-                 max_spike_score: Optional[float] = SPIKE_SCORE):
+                 max_spike_score: Optional[float] = SPIKE_SCORE, smoothing: int = 0):
         super().__init__()
         from torch_acs.experiment import RunConfig
 
@@ -346,6 +357,7 @@ class CorrespondenceModel(torch.nn.Module):
         if max_spike_score is not None and not max_spike_score > 0:
             raise ValueError(f"max_spike_score must be positive or None, got {max_spike_score!r}")
         self.max_spike_score = max_spike_score
+        self.smoothing = smoothing
         self.remesh_cache = None
 
     @property
@@ -366,6 +378,17 @@ class CorrespondenceModel(torch.nn.Module):
         self._remesh_cache = None if folder is None else Path(folder)
         self.pre_transform = pre_transform_for(self.config, "test",
                                                remesh_cache=self._remesh_cache)
+
+    @property
+    def smoothing(self) -> int:
+        """Steps of Taubin smoothing of the network's input positions (see the class)."""
+        return self._smoothing
+
+    @smoothing.setter
+    def smoothing(self, steps: int) -> None:
+        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
+            raise ValueError(f"smoothing must be a whole number of steps >= 0, got {steps!r}")
+        self._smoothing = int(steps)
 
     @property
     def num_classes(self) -> int:
@@ -392,7 +415,8 @@ class CorrespondenceModel(torch.nn.Module):
         surface point, with a :class:`~torch_acs.geometry.MeshWarning`.
 
         Then spikes (vertices standing out of the surface, ``max_spike_score``)
-        are moved to the mean of their neighbours, pieces smaller than
+        are moved to the mean of their neighbours, the positions are smoothed
+        (``smoothing`` steps, none by default), pieces smaller than
         ``min_piece_area`` lose their faces (their
         vertices are mapped like vertices in no face) and holes up to
         ``max_hole_perimeter`` are closed (where holes touch at a vertex, the
@@ -452,7 +476,8 @@ class CorrespondenceModel(torch.nn.Module):
 
         method = self.hole_filling if method is None else method
         digest = hashlib.sha256(repr((fill, self.min_piece_area, self.max_hole_perimeter,
-                                      method, self.max_spike_score)).encode())
+                                      method, self.max_spike_score,
+                                      self.smoothing)).encode())
         digest.update(np.ascontiguousarray(pos, dtype=np.float64).tobytes())
         digest.update(np.ascontiguousarray(face, dtype=np.int64).tobytes())
         key = (digest.digest(), np.shape(pos), np.shape(face))
@@ -471,6 +496,10 @@ class CorrespondenceModel(torch.nn.Module):
         if self.max_spike_score is not None:
             pos, note = self._despiked(pos, face)
             notes += note
+        if self.smoothing:
+            from torch_acs.geometry.smoothing import taubin_smoothed
+
+            pos = taubin_smoothed(pos, face, self.smoothing)
         if not fill:
             if self.min_piece_area is None:
                 return pos, face, notes
@@ -1015,7 +1044,8 @@ class CorrespondenceModel(torch.nn.Module):
                                   f"min_piece_area={self.min_piece_area!r}",
                                   f"hole_filling={self.hole_filling!r}",
                                   f"weld_tolerance={self.weld_tolerance!r}",
-                                  f"max_spike_score={self.max_spike_score!r}"])
+                                  f"max_spike_score={self.max_spike_score!r}",
+                                  f"smoothing={self.smoothing!r}"])
 
 
 def export_weights(path: Union[str, os.PathLike], net: torch.nn.Module, config: Dict[str, Any],
