@@ -325,11 +325,13 @@ class CorrespondenceModel(torch.nn.Module):
             the positions, after the spikes are moved, for the network's input
             and the refinement's basis; the map is still that of the vertices
             as given. For scans whose noise is not small against their edge
-            length (README, "Depth noise, jitter and spikes": on meshes of 12k
-            vertices, normal noise of σ = 10 mm, 0.8 edge lengths, raises the
-            mean error from 0.0110 to 0.0937 without it). ``0`` leaves the
-            positions as they are. (default: ``0``, the setting of every
-            measured figure unless the README says otherwise)
+            length (README, "On a finer mesh, and smoothed": on meshes of 12k
+            vertices, normal noise of σ = 10 mm, 0.8 edge lengths, takes the
+            mean error from 0.0110 to 0.0937, and 5 steps bring it to
+            0.0143; on clean meshes they cost one shape of ten a partly
+            mirrored map). ``0`` leaves the positions as they are. (default:
+            ``0``, the setting of every measured figure unless the README says
+            otherwise)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
