@@ -328,8 +328,8 @@ class CorrespondenceModel(torch.nn.Module):
             length (README, "On a finer mesh, and smoothed": on meshes of 12k
             vertices, normal noise of σ = 10 mm, 0.8 edge lengths, takes the
             mean error from 0.0110 to 0.0937, and 5 steps bring it to
-            0.0143; on clean meshes they cost one shape of ten a partly
-            mirrored map). ``0`` leaves the positions as they are. (default:
+            0.0143; on clean meshes they cost detail: 0.0110 → 0.0134 there,
+            0.0117 → 0.0135 at 3000 vertices). ``0`` leaves the positions as they are. (default:
             ``0``, the setting of every measured figure unless the README says
             otherwise)
     """
