@@ -329,9 +329,9 @@ class CorrespondenceModel(torch.nn.Module):
             vertices, normal noise of σ = 10 mm, 0.8 edge lengths, takes the
             mean error from 0.0110 to 0.0937, and 5 steps bring it to
             0.0143; on clean meshes they cost detail: 0.0110 → 0.0134 there,
-            0.0117 → 0.0135 at 3000 vertices). ``0`` leaves the positions as they are. (default:
-            ``0``, the setting of every measured figure unless the README says
-            otherwise)
+            0.0117 → 0.0135 at 3000 vertices). ``0`` leaves the positions as
+            they are. (default: ``0``, the setting of every measured figure
+            unless the README says otherwise)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
