@@ -6,6 +6,7 @@ import numbers
 import numpy as np
 import scipy.sparse as sp
 
+from .mesh import vertex_adjacency
 from .spikes import _edges
 
 #: Taubin's positive step: the fraction of the way to the neighbours' mean.
@@ -14,6 +15,14 @@ TAUBIN_LAMBDA = 0.5
 #: from shrinking. ``1/lambda + 1/mu = 0.11``: on a regular triangulation the
 #: pass band ends at waves of about 9 edge lengths.
 TAUBIN_MU = -0.53
+
+
+def whole_steps(value, name: str) -> int:
+    """``value`` as an ``int`` if it is a whole number ``>= 0`` (not a bool), else a
+    :class:`ValueError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ValueError(f"{name} must be a whole number of steps >= 0, got {value!r}")
+    return int(value)
 
 
 def taubin_smoothed(pos: np.ndarray, face: np.ndarray, iterations: int,
@@ -39,9 +48,7 @@ def taubin_smoothed(pos: np.ndarray, face: np.ndarray, iterations: int,
         lam (float): ``0 < lam < 1``. (default: :data:`TAUBIN_LAMBDA`)
         mu (float): ``mu < -lam``. (default: :data:`TAUBIN_MU`)
     """
-    if (not isinstance(iterations, numbers.Integral) or isinstance(iterations, bool)
-            or iterations < 0):
-        raise ValueError(f"iterations must be a whole number >= 0, got {iterations!r}")
+    iterations = whole_steps(iterations, "iterations")
     if not 0 < lam < 1:
         raise ValueError(f"lam must lie in (0, 1), got {lam!r}")
     if not mu < -lam:
@@ -52,13 +59,11 @@ def taubin_smoothed(pos: np.ndarray, face: np.ndarray, iterations: int,
         return pos
     n = len(pos)
     edges = _edges(np.asarray(face, dtype=np.int64), n)[0]
-    rows = np.concatenate([edges[:, 0], edges[:, 1]])
-    cols = np.concatenate([edges[:, 1], edges[:, 0]])
-    adjacency = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    adjacency = vertex_adjacency(edges, n)
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
     has_ring = degree > 0
     mean_of = sp.diags(np.where(has_ring, 1.0 / np.maximum(degree, 1), 0.0)) @ adjacency
-    for _ in range(int(iterations)):
+    for _ in range(iterations):
         for step in (lam, mu):
             pos[has_ring] += step * (mean_of @ pos - pos)[has_ring]
     return pos

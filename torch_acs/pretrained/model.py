@@ -2,7 +2,6 @@
 trained with, so that it runs on any triangle mesh."""
 from __future__ import annotations
 
-import numbers
 import os
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
@@ -388,9 +387,9 @@ class CorrespondenceModel(torch.nn.Module):
 
     @smoothing.setter
     def smoothing(self, steps: int) -> None:
-        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
-            raise ValueError(f"smoothing must be a whole number of steps >= 0, got {steps!r}")
-        self._smoothing = int(steps)
+        from torch_acs.geometry.smoothing import whole_steps
+
+        self._smoothing = whole_steps(steps, "smoothing")
 
     @property
     def num_classes(self) -> int:
