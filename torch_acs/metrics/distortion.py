@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from torch_acs.geometry.mesh import face_rows, mesh_edges
-from torch_acs.metrics.geodesic import _as_numpy
+from torch_acs.utils.arrays import as_numpy
 
 ArrayLike = Union[np.ndarray, torch.Tensor]
 
@@ -42,8 +42,8 @@ def tear_fraction(pos: ArrayLike, face: ArrayLike, ref_pos: ArrayLike, pred: Arr
     0), every edge that does not counts as torn.  Raises :class:`ValueError` for a map of the wrong length, indices
     outside the reference, or a mesh without edges.
     """
-    pos, ref_pos = _as_numpy(pos, np.float64), _as_numpy(ref_pos, np.float64)
-    face, pred = face_rows(face), _as_numpy(pred, np.int64).ravel()
+    pos, ref_pos = as_numpy(pos, np.float64), as_numpy(ref_pos, np.float64)
+    face, pred = face_rows(face), as_numpy(pred, np.int64).ravel()
     if len(face) == 0:
         raise ValueError(f"face must be a non-empty [F, 3] array, got shape {face.shape}")
     if len(pred) != len(pos):

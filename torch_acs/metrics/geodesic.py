@@ -11,6 +11,7 @@ import torch
 from tqdm.auto import tqdm
 
 from torch_acs.geometry.mesh import face_rows
+from torch_acs.utils.arrays import as_numpy
 
 PathLike = Union[str, os.PathLike]
 ArrayLike = Union[np.ndarray, torch.Tensor]
@@ -26,12 +27,6 @@ def default_geodesic_cache_dir() -> Path:
     xdg = os.environ.get('XDG_CACHE_HOME')
     base = Path(xdg).expanduser() if xdg else Path.home() / '.cache'
     return base / 'torch_acs' / 'geodesics'
-
-
-def _as_numpy(x: ArrayLike, dtype) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    return np.ascontiguousarray(np.asarray(x), dtype=dtype)
 
 
 def heat_geodesic_matrix(pos: np.ndarray, face: np.ndarray, progress: bool = True,
@@ -113,7 +108,7 @@ class GeodesicDistances:
     def __init__(self, pos: ArrayLike, face: ArrayLike, cache_dir: Optional[PathLike] = None,
                  use_cache: bool = True, progress: bool = True, mmap: bool = False,
                  clamp_to_chord: bool = True):
-        self.pos = _as_numpy(pos, np.float64)
+        self.pos = as_numpy(pos, np.float64)
         self.face = face_rows(face)
         if self.pos.ndim != 2 or self.pos.shape[1] != 3:
             raise ValueError(f'pos must be [N, 3], got shape {list(self.pos.shape)}')
@@ -152,7 +147,7 @@ class GeodesicDistances:
 
     def __call__(self, source: ArrayLike, target: ArrayLike) -> np.ndarray:
         """Distances between paired vertex indices, elementwise."""
-        return self.matrix[_as_numpy(source, np.int64), _as_numpy(target, np.int64)]
+        return self.matrix[as_numpy(source, np.int64), as_numpy(target, np.int64)]
 
     def _read_cache(self, num_nodes: int, mmap: bool) -> Optional[np.ndarray]:
         from ..utils.files import read_cache_file

@@ -40,7 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
-from torch_acs.refine.zoomout import SpectralBasis, _as_numpy, functional_map
+from torch_acs.refine.zoomout import SpectralBasis, functional_map
+from torch_acs.utils.arrays import as_numpy
 
 
 # --------------------------------------------------------------------------- assignment
@@ -93,7 +94,7 @@ def _dense_top(left: np.ndarray, right_t: np.ndarray, candidates: int,
 
 
 def _check_map(pred, n_s: int, n_r: int) -> np.ndarray:
-    pred = _as_numpy(pred, np.int64).ravel()
+    pred = as_numpy(pred, np.int64).ravel()
     if len(pred) != n_s:
         raise ValueError(f'pred has {len(pred)} entries for a shape of {n_s} vertices')
     if pred.size and (pred.min() < 0 or pred.max() >= n_r):

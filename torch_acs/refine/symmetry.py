@@ -31,14 +31,15 @@ from scipy.spatial import cKDTree
 from torch_acs.geometry.canonical import signed_volume
 from torch_acs.geometry.mesh import (face_normals, face_rows, mesh_edges, vertex_masses,
                                      vertex_normals)
-from torch_acs.refine.zoomout import BasisLike, _as_numpy, laplacian_basis, zoomout
+from torch_acs.refine.zoomout import BasisLike, laplacian_basis, zoomout
+from torch_acs.utils.arrays import as_numpy
 
 __all__ = ['reflective_symmetry', 'orientation_reversed', 'reversed_fraction',
            'map_dirichlet_energy', 'symmetric_zoomout', 'consistently_oriented']
 
 
 def _mesh(pos, face) -> Tuple[np.ndarray, np.ndarray]:
-    pos = _as_numpy(pos, np.float64)
+    pos = as_numpy(pos, np.float64)
     face = face_rows(face)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f'pos must be [N, 3], got shape {list(pos.shape)}')
@@ -87,11 +88,11 @@ def _face_orientation(pos, face, ref_pos, ref_normals, pred) -> np.ndarray:
 def _signed_faces(pos, face, ref_pos, ref_face, pred, ref_normals=None):
     """Checked ``(pos, face)`` and the ``[F]`` signed image areas of ``pred``."""
     pos, face = _mesh(pos, face)
-    pred = _as_numpy(pred, np.int64).ravel()
+    pred = as_numpy(pred, np.int64).ravel()
     if ref_normals is None:
         ref_pos, ref_normals = _reference_normals(ref_pos, ref_face)
     else:
-        ref_pos = _as_numpy(ref_pos, np.float64)
+        ref_pos = as_numpy(ref_pos, np.float64)
     _check_map(pred, len(pos), len(ref_pos))
     return pos, face, _face_orientation(pos, face, ref_pos, ref_normals, pred)
 
@@ -150,8 +151,8 @@ def map_dirichlet_energy(pos, face, ref_pos, pred) -> float:
     a map that swaps parts tears along their seams and scores higher.
     """
     pos, face = _mesh(pos, face)
-    ref_pos = _as_numpy(ref_pos, np.float64)
-    pred = _as_numpy(pred, np.int64).ravel()
+    ref_pos = as_numpy(ref_pos, np.float64)
+    pred = as_numpy(pred, np.int64).ravel()
     _check_map(pred, len(pos), len(ref_pos))
     edges = mesh_edges(face, len(pos))[0]
     length = ((pos[edges[:, 0]] - pos[edges[:, 1]]) ** 2).sum()
@@ -263,8 +264,8 @@ def symmetric_zoomout(pred, pos, face, ref_pos, ref_face, symmetry,
     """
     pos, face = _mesh(pos, face)
     ref_pos, ref_face = _mesh(ref_pos, ref_face)
-    pred = _as_numpy(pred, np.int64).ravel()
-    symmetry = _as_numpy(symmetry, np.int64).ravel()
+    pred = as_numpy(pred, np.int64).ravel()
+    symmetry = as_numpy(symmetry, np.int64).ravel()
     _check_map(pred, len(pos), len(ref_pos))
     if len(symmetry) != len(ref_pos) or symmetry.min() < 0 or symmetry.max() >= len(ref_pos):
         raise ValueError(f'symmetry must map the {len(ref_pos)} reference vertices to '

@@ -27,6 +27,7 @@ from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
 from torch_acs.geometry.mesh import face_rows, vertex_masses
+from torch_acs.utils.arrays import as_numpy
 
 
 class SpectralBasis(NamedTuple):
@@ -42,12 +43,6 @@ class SpectralBasis(NamedTuple):
     mass: np.ndarray
 
 
-def _as_numpy(x, dtype) -> np.ndarray:
-    if hasattr(x, 'detach'):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=dtype)
-
-
 def cotangent_stiffness(pos: np.ndarray, face: np.ndarray) -> sp.csr_matrix:
     r"""Isotropic cotangent stiffness :math:`S_{ij} = \int \nabla\phi_i \cdot \nabla\phi_j`.
 
@@ -56,7 +51,7 @@ def cotangent_stiffness(pos: np.ndarray, face: np.ndarray) -> sp.csr_matrix:
     entries :math:`e_a \cdot e_b / 4A` (off-diagonal: :math:`-\cot/2`).
     Symmetric positive semi-definite, rows sum to zero.
     """
-    pos = _as_numpy(pos, np.float64)
+    pos = as_numpy(pos, np.float64)
     face = face_rows(face)
     p = pos[face]
     e = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
@@ -87,7 +82,7 @@ def laplacian_basis(pos, face, k: int, unit_area: bool = False) -> SpectralBasis
     Returns:
         :class:`SpectralBasis`, eigenvectors M-orthonormal, eigenvalues ascending.
     """
-    pos = _as_numpy(pos, np.float64)
+    pos = as_numpy(pos, np.float64)
     face = face_rows(face)
     n = len(pos)
     if unit_area:
@@ -181,7 +176,7 @@ def zoomout(pred, shape_basis: BasisLike, ref_basis: BasisLike, k_start: int = 2
     Returns:
         ``[N_S]`` int64 refined map (and the history, if asked).
     """
-    pred = _as_numpy(pred, np.int64).ravel()
+    pred = as_numpy(pred, np.int64).ravel()
     phi_s, _ = _unpack(shape_basis)
     phi_r, _ = _unpack(ref_basis)
     if len(pred) != phi_s.shape[0]:
