@@ -23,6 +23,7 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
     "match": ("benchmarks.match", "the shipped FAUST model's match: a dataset's test shapes mapped to its reference mesh, no training on it"),
     "upright": ("benchmarks.upright", "the shipped FAUST model on test shapes that are not +y up: the torso-fit warning and orient='upright'"),
     "scan-defects": ("benchmarks.scan_defects", "the shipped FAUST model on scans with holes (filled or open), debris and partial views"),
+    "roughness": ("benchmarks.roughness", "roughness and the steps of smoothing='auto' on clean, noisy and defective meshes"),
     "stability": ("benchmarks.stability", "how much first-layer features depend on the triangulation"),
     "device-check": ("benchmarks.device_check", "layer, transform and a training step on a GPU vs the CPU"),
     "ddp": ("benchmarks.ddp", "train with DistributedDataParallel (torchrun)"),
