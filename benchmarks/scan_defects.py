@@ -162,6 +162,10 @@ def with_spikes(pos: np.ndarray, face: np.ndarray, fraction: float, height: floa
     return out, moved
 
 
+def _steps_or_auto(text: str):
+    return text if text == "auto" else int(text)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--shapes", type=int, nargs="+", default=list(range(80, 90)),
@@ -193,9 +197,9 @@ def main(argv=None):
                    help="the model's default max_hole_perimeter (default: the model's own)")
     p.add_argument("--max-spike-score", type=float, default=None,
                    help="the model's default max_spike_score (default: the model's own)")
-    p.add_argument("--smoothing", type=int, default=None,
-                   help="the model's smoothing: Taubin steps of the input positions "
-                        "(default: the model's own, 0)")
+    p.add_argument("--smoothing", type=_steps_or_auto, default=None,
+                   help="the model's smoothing: Taubin steps of the input positions, or "
+                        "'auto' (default: the model's own)")
     p.add_argument("--weights", default=None,
                    help="weights file of another model (default: the shipped one)")
     p.add_argument("--seed", type=int, default=0)

@@ -427,9 +427,11 @@ def test_spikes_are_moved_before_the_features(model, unseen, geodesic):
 
 def test_smoothing_takes_out_noise_of_an_edge_length(model, unseen, geodesic):
     """Normal noise of σ = 2.6 cm on the unseen shape (3.4 cm edges after the
-    fixture's scaling) spoils the map; 5 Taubin steps of the input positions
-    bring it back near the clean map (measured: clean 0.0100, noisy 0.1258,
-    smoothed 0.0186; smoothing the clean mesh gives 0.0124, hence off by default)."""
+    fixture's scaling) spoils the map unsmoothed; 5 Taubin steps of the input
+    positions bring it back near the clean map, and so does the default
+    ``smoothing="auto"``, which leaves the clean mesh as it is (measured: clean
+    0.0100, noisy 0.1258, 5 steps 0.0186, auto 0.0186; smoothing the clean mesh
+    by 5 steps gives 0.0124)."""
     import warnings
 
     from benchmarks.scan_defects import with_normal_noise
@@ -440,30 +442,41 @@ def test_smoothing_takes_out_noise_of_an_edge_length(model, unseen, geodesic):
     pos, face = mesh.pos.double().numpy(), mesh.face.numpy().T
     noisy = Data(pos=torch.tensor(with_normal_noise(pos, face, 0.026, seed=0),
                                   dtype=torch.float32), face=mesh.face)
-    assert model.smoothing == 0 and "smoothing=0" in repr(model)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = scored(model.predict(noisy), labels, geodesic, "noisy")[0]
-        model.smoothing = 5
-        try:
+    assert model.smoothing == "auto" and "smoothing='auto'" in repr(model)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            auto = scored(model.predict(noisy), labels, geodesic, "noisy, auto")[0]
+            auto_clean = model.predict(mesh)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model.smoothing = 0
+            assert "smoothing=0" in repr(model)
+            plain = scored(model.predict(noisy), labels, geodesic, "noisy")[0]
+            clean_pred = model.predict(mesh)
+            clean = scored(clean_pred, labels, geodesic, "clean")[0]
+            model.smoothing = 5
             assert "smoothing=5" in repr(model)
             smoothed = scored(model.predict(noisy), labels, geodesic, "noisy, smoothed")[0]
             shape, _ = model._canonical_shape(noisy, warn=False)
             keep, refined_pos, _ = model._refinable(shape)  # a refinement's basis too
-        finally:
-            model.smoothing = 0
-        clean = scored(model.predict(mesh), labels, geodesic, "clean")[0]
+    finally:
+        model.smoothing = "auto"
+    notes = [str(w.message) for w in caught if "Taubin steps" in str(w.message)]
+    assert len(notes) == 1, notes  # said once, for the noisy mesh only
     assert plain["mean_error"] > 0.06 and keep.all()
     assert smoothed["mean_error"] < min(0.3 * plain["mean_error"], clean["mean_error"] + 0.015)
+    assert auto["mean_error"] < min(0.3 * plain["mean_error"], clean["mean_error"] + 0.015)
+    assert torch.equal(auto_clean, clean_pred)  # the clean mesh is mapped as given
     shape_face = shape.face.numpy().T  # smoothed after the spikes are moved (noise this
     despiked_pos = despiked(shape.pos.double().numpy(), shape_face).pos  # large has some)
     np.testing.assert_allclose(refined_pos, taubin_smoothed(despiked_pos, shape_face, 5))
-    for bad in (-1, 2.5, True):
+    for bad in (-1, 2.5, True, "Auto"):
         with pytest.raises(ValueError, match="smoothing must be a whole number"):
             model.smoothing = bad
         with pytest.raises(ValueError, match="smoothing must be a whole number"):
             type(model)(model.net, model.config.to_dict(), smoothing=bad)
-    assert model.smoothing == 0
+    assert model.smoothing == "auto"
 
 
 def test_small_pieces_are_left_out_and_mapped_to_the_closest_body_point(model, unseen,

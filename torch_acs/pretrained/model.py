@@ -319,18 +319,27 @@ class CorrespondenceModel(torch.nn.Module):
             ``None`` keeps them. (default:
             :data:`~torch_acs.geometry.spikes.SPIKE_SCORE`; README, "Depth
             noise, jitter and spikes")
-        smoothing (int, optional): Steps of Taubin's λ|μ smoothing
+        smoothing (int or str, optional): Steps of Taubin's λ|μ smoothing
             (:func:`~torch_acs.geometry.smoothing.taubin_smoothed`) applied to
             the positions, after the spikes are moved, for the network's input
             and the refinement's basis; the map is still that of the vertices
-            as given. For scans whose noise is not small against their edge
-            length (README, "On a finer mesh, and smoothed": on meshes of 12k
-            vertices, normal noise of σ = 10 mm, 0.8 edge lengths, takes the
-            mean error from 0.0110 to 0.0937, and 5 steps bring it to
-            0.0143; on clean meshes they cost detail: 0.0110 → 0.0134 there,
-            0.0117 → 0.0135 at 3000 vertices). ``0`` leaves the positions as
-            they are. (default: ``0``, the setting of every measured figure
-            unless the README says otherwise)
+            as given. ``"auto"`` takes steps only while each lowers the mesh's
+            :func:`~torch_acs.geometry.smoothing.roughness` (how far vertices
+            stand off their neighbours' surface, in edge lengths) by at least
+            a tenth (:func:`~torch_acs.geometry.smoothing.adaptive_smoothed`),
+            with a :class:`~torch_acs.geometry.MeshWarning` when it smooths: a
+            step lowers a clean mesh's roughness by under 7 % (a partial scan's
+            by under 9.5 %), so clean meshes are mapped as given (0 steps on
+            the FAUST registrations, FAUST_r, SCAPE and remeshes of 500-12k
+            vertices, whole, scanned from 1-4 views, holed, with debris or a
+            fin), and
+            noisy ones get more steps the larger the noise against the edge
+            length (README, "On a finer mesh, and smoothed": at 12k
+            vertices, normal noise of σ = 10 mm takes the mean error from
+            0.0110 to 0.0937 unsmoothed, 0.0119 with ``"auto"``, 0.0143 with
+            5 steps, which cost clean meshes detail: 0.0110 → 0.0134). An int
+            takes that many steps; ``0`` leaves the positions as they are.
+            (default: ``"auto"``)
     """
 
     def __init__(self, net: torch.nn.Module, config: Dict[str, Any],
@@ -338,7 +347,8 @@ class CorrespondenceModel(torch.nn.Module):
                  max_hole_perimeter: Optional[float] = float("inf"),
                  min_piece_area: Optional[float] = 0.1, hole_filling: str = "ears",
                  weld_tolerance: Optional[float] = None,
-                 max_spike_score: Optional[float] = SPIKE_SCORE, smoothing: int = 0):
+                 max_spike_score: Optional[float] = SPIKE_SCORE,
+                 smoothing: Union[int, str] = "auto"):
         super().__init__()
         from torch_acs.experiment import RunConfig
 
@@ -381,15 +391,22 @@ class CorrespondenceModel(torch.nn.Module):
                                                remesh_cache=self._remesh_cache)
 
     @property
-    def smoothing(self) -> int:
-        """Steps of Taubin smoothing of the network's input positions (see the class)."""
+    def smoothing(self) -> Union[int, str]:
+        """Steps of Taubin smoothing of the network's input positions, or
+        ``"auto"`` (see the class)."""
         return self._smoothing
 
     @smoothing.setter
-    def smoothing(self, steps: int) -> None:
+    def smoothing(self, steps: Union[int, str]) -> None:
         from torch_acs.geometry.smoothing import whole_steps
 
-        self._smoothing = whole_steps(steps, "smoothing")
+        if isinstance(steps, str):
+            if steps != "auto":
+                raise ValueError(f"smoothing must be a whole number of steps >= 0 or 'auto', "
+                                 f"got {steps!r}")
+            self._smoothing = steps
+        else:
+            self._smoothing = whole_steps(steps, "smoothing")
 
     @property
     def num_classes(self) -> int:
@@ -417,7 +434,7 @@ class CorrespondenceModel(torch.nn.Module):
 
         Then spikes (vertices standing out of the surface, ``max_spike_score``)
         are moved to the mean of their neighbours, the positions are smoothed
-        (``smoothing`` steps, none by default), pieces smaller than
+        (``smoothing``: by default only where they are noisy), pieces smaller than
         ``min_piece_area`` lose their faces (their
         vertices are mapped like vertices in no face) and holes up to
         ``max_hole_perimeter`` are closed (where holes touch at a vertex, the
@@ -497,7 +514,19 @@ class CorrespondenceModel(torch.nn.Module):
         if self.max_spike_score is not None:
             pos, note = self._despiked(pos, face)
             notes += note
-        if self.smoothing:
+        if self.smoothing == "auto":
+            from torch_acs.geometry.smoothing import adaptive_smoothed, roughness
+
+            smoothed, steps = adaptive_smoothed(pos, face)
+            if steps:
+                notes.append(
+                    f"the mesh's positions are noisy (smoothing='auto'): smoothed by {steps} "
+                    f"Taubin steps for the network's input, each of which took a tenth or "
+                    f"more of their roughness out ({roughness(pos, face):.3g} -> "
+                    f"{roughness(smoothed, face):.3g} median edge lengths off the surface); "
+                    f"smoothing=0 keeps the positions as given")
+                pos = smoothed
+        elif self.smoothing:
             from torch_acs.geometry.smoothing import taubin_smoothed
 
             pos = taubin_smoothed(pos, face, self.smoothing)
