@@ -43,41 +43,49 @@ def ring_offsets(pos: np.ndarray, face: np.ndarray, ignore: Optional[np.ndarray]
     ring that would keep fewer than 3 neighbours, none).
     """
     pos = np.asarray(pos, dtype=np.float64)
-    return _ring_offsets(pos, _edges(face, len(pos))[0], ignore)
+    return _Rings(pos, _edges(face, len(pos))[0]).offsets(ignore)
 
 
-def _ring_offsets(pos: np.ndarray, edges: np.ndarray, ignore: Optional[np.ndarray]):
-    """:func:`ring_offsets` on the mesh's edges ``[E, 2]`` (of :func:`_edges`)."""
-    n = len(pos)
-    d = pos[edges[:, 1]] - pos[edges[:, 0]]  # differences, exact far from the origin too
-    length2 = (d * d).sum(axis=1)
-    keep = np.ones(n) if ignore is None else (~np.asarray(ignore, dtype=bool)).astype(float)
+class _Rings:
+    """The vertex rings of ``pos [N, 3]`` on the edges ``[E, 2]`` (of
+    :func:`_edges`): the edge differences and the whole rings' sums are computed
+    once, for :meth:`offsets` with any ``ignore``."""
 
-    def ring_sums(weight_of_other):
+    def __init__(self, pos: np.ndarray, edges: np.ndarray):
+        self.n, self.edges = len(pos), edges
+        self.d = pos[edges[:, 1]] - pos[edges[:, 0]]  # differences, exact far from the origin too
+        self.length2 = (self.d * self.d).sum(axis=1)
+        self.whole = self._sums(np.ones(self.n))
+
+    def _sums(self, weight_of_other: np.ndarray):
         """Per vertex: neighbour count, sum of (p_j - p_v), sum of |p_j - p_v|^2."""
-        w0, w1 = weight_of_other[edges[:, 1]], weight_of_other[edges[:, 0]]
-        count = np.bincount(edges[:, 0], w0, n) + np.bincount(edges[:, 1], w1, n)
-        to = np.stack([np.bincount(edges[:, 0], w0 * d[:, k], n)
-                       - np.bincount(edges[:, 1], w1 * d[:, k], n) for k in range(3)], axis=1)
-        sq = np.bincount(edges[:, 0], w0 * length2, n) + np.bincount(edges[:, 1], w1 * length2, n)
+        e, d, n = self.edges, self.d, self.n
+        w0, w1 = weight_of_other[e[:, 1]], weight_of_other[e[:, 0]]
+        count = np.bincount(e[:, 0], w0, n) + np.bincount(e[:, 1], w1, n)
+        to = np.stack([np.bincount(e[:, 0], w0 * d[:, k], n)
+                       - np.bincount(e[:, 1], w1 * d[:, k], n) for k in range(3)], axis=1)
+        sq = (np.bincount(e[:, 0], w0 * self.length2, n)
+              + np.bincount(e[:, 1], w1 * self.length2, n))
         return count, to, sq
 
-    count, to_centre, sum_length2 = ring_sums(np.ones(n))
-    if ignore is not None:
-        kept = ring_sums(keep)
-        use = kept[0] >= 3
-        count = np.where(use, kept[0], count)
-        to_centre = np.where(use[:, None], kept[1], to_centre)
-        sum_length2 = np.where(use, kept[2], sum_length2)
-    offset, spread = np.zeros(n), np.zeros(n)
-    has = count > 0
-    to_centre = to_centre[has] / count[has, None]
-    mean_length2 = sum_length2[has] / count[has]
-    offset2 = (to_centre * to_centre).sum(axis=1)
-    spread2 = mean_length2 - offset2  # |p_j - c|^2 averaged = |p_j - p|^2 averaged - |c - p|^2
-    offset[has] = np.sqrt(offset2)
-    spread[has] = np.sqrt(np.maximum(spread2, 0.0)) * (spread2 > 1e-12 * mean_length2)
-    return offset, spread
+    def offsets(self, ignore: Optional[np.ndarray] = None):
+        """:func:`ring_offsets`' ``(offset [N], spread [N])``."""
+        count, to_centre, sum_length2 = self.whole
+        if ignore is not None:
+            kept = self._sums((~np.asarray(ignore, dtype=bool)).astype(float))
+            use = kept[0] >= 3
+            count = np.where(use, kept[0], count)
+            to_centre = np.where(use[:, None], kept[1], to_centre)
+            sum_length2 = np.where(use, kept[2], sum_length2)
+        offset, spread = np.zeros(self.n), np.zeros(self.n)
+        has = count > 0
+        to_centre = to_centre[has] / count[has, None]
+        mean_length2 = sum_length2[has] / count[has]
+        offset2 = (to_centre * to_centre).sum(axis=1)
+        spread2 = mean_length2 - offset2  # |p_j - c|^2 averaged = |p_j - p|^2 averaged - |c - p|^2
+        offset[has] = np.sqrt(offset2)
+        spread[has] = np.sqrt(np.maximum(spread2, 0.0)) * (spread2 > 1e-12 * mean_length2)
+        return offset, spread
 
 
 def spike_scores(pos: np.ndarray, face: np.ndarray,
@@ -145,9 +153,9 @@ def despiked(pos: np.ndarray, face: np.ndarray, max_score: float = SPIKE_SCORE,
     moved = spike
     for _ in range(passes):
         new = np.zeros(len(pos), dtype=bool)
-        suspect = None
+        suspect, rings = None, _Rings(pos, edges)
         for _ in range(2):  # the whole rings, then the rings without the suspects
-            offset, spread = _ring_offsets(pos, edges, suspect)
+            offset, spread = rings.offsets(suspect)
             passing = (spread > 0) & (offset > np.maximum(max_score * spread, height))
             new |= passing
             suspect = spike | (offset > max_score / 2 * spread)
