@@ -52,10 +52,8 @@ def roughness(pos: np.ndarray, face: np.ndarray) -> float:
     return _roughness(pos, face, *_umbrella(face, len(pos)))
 
 
-def _roughness(pos, face, mean_of, has_ring, edges, count) -> float:
+def _roughness(pos, face, mean_of, has_ring, edges, interior) -> float:
     """:func:`roughness` given the mesh's :func:`_umbrella`."""
-    interior = has_ring.copy()
-    interior[edges[count == 1].ravel()] = False
     if not interior.any():
         return float("nan")
     offset = (mean_of @ pos - pos)[interior]
@@ -68,15 +66,18 @@ def _roughness(pos, face, mean_of, has_ring, edges, count) -> float:
 
 
 def _umbrella(face: np.ndarray, n: int):
-    """``(mean_of [N, N] CSR, has_ring [N], edges [E, 2], faces_per_edge [E])``:
+    """``(mean_of [N, N] CSR, has_ring [N], edges [E, 2], interior [N])``:
     ``mean_of @ p`` is every vertex's mean of its neighbours (0 for vertices in
-    no face); the edges without the self-edges of faces that repeat a vertex."""
+    no face); the edges without the self-edges of faces that repeat a vertex;
+    the vertices with a ring and on no boundary edge (of one face)."""
     edges, count = _edges(face, n)
     adjacency = vertex_adjacency(edges, n)
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
     has_ring = degree > 0
     mean_of = sp.diags(np.where(has_ring, 1.0 / np.maximum(degree, 1), 0.0)) @ adjacency
-    return mean_of.tocsr(), has_ring, edges, count
+    interior = has_ring.copy()
+    interior[edges[count == 1].ravel()] = False
+    return mean_of.tocsr(), has_ring, edges, interior
 
 
 def _check_steps(lam: float, mu: float) -> None:
@@ -149,6 +150,15 @@ def adaptive_smoothed(pos: np.ndarray, face: np.ndarray, min_drop: float = AUTO_
         max_steps (int): At most this many steps. (default: :data:`AUTO_MAX_STEPS`)
         lam, mu (float): As in :func:`taubin_smoothed`.
     """
+    pos, steps, _, _ = _adaptive_smoothed(pos, face, min_drop, max_steps, lam, mu)
+    return pos, steps
+
+
+def _adaptive_smoothed(pos, face, min_drop=AUTO_MIN_DROP, max_steps=AUTO_MAX_STEPS,
+                       lam=TAUBIN_LAMBDA, mu=TAUBIN_MU):
+    """:func:`adaptive_smoothed` and the :func:`roughness` before the first and
+    after the last step kept: ``(pos, steps, first, last)`` (``nan`` for a mesh
+    without faces)."""
     max_steps = whole_steps(max_steps, "max_steps")
     if not 0 < min_drop < 1:
         raise ValueError(f"min_drop must lie in (0, 1), got {min_drop!r}")
@@ -156,9 +166,10 @@ def adaptive_smoothed(pos: np.ndarray, face: np.ndarray, min_drop: float = AUTO_
     pos = np.array(pos, dtype=np.float64)
     face = np.asarray(face, dtype=np.int64)
     if len(face) == 0:
-        return pos, 0
+        return pos, 0, float("nan"), float("nan")
     umbrella = _umbrella(face, len(pos))
-    before, steps = _roughness(pos, face, *umbrella), 0
+    first = before = _roughness(pos, face, *umbrella)
+    steps = 0
     while steps < max_steps and before > 0:
         trial = pos.copy()
         _taubin_step(trial, umbrella[0], umbrella[1], lam, mu)
@@ -166,4 +177,4 @@ def adaptive_smoothed(pos: np.ndarray, face: np.ndarray, min_drop: float = AUTO_
         if not after <= (1.0 - min_drop) * before:
             break
         pos, before, steps = trial, after, steps + 1
-    return pos, steps
+    return pos, steps, first, before

@@ -515,16 +515,15 @@ class CorrespondenceModel(torch.nn.Module):
             pos, note = self._despiked(pos, face)
             notes += note
         if self.smoothing == "auto":
-            from torch_acs.geometry.smoothing import adaptive_smoothed, roughness
+            from torch_acs.geometry.smoothing import _adaptive_smoothed
 
-            smoothed, steps = adaptive_smoothed(pos, face)
+            smoothed, steps, before, after = _adaptive_smoothed(pos, face)
             if steps:
                 notes.append(
                     f"the mesh's positions are noisy (smoothing='auto'): smoothed by {steps} "
                     f"Taubin steps for the network's input, each of which took a tenth or "
-                    f"more of their roughness out ({roughness(pos, face):.3g} -> "
-                    f"{roughness(smoothed, face):.3g} median edge lengths off the surface); "
-                    f"smoothing=0 keeps the positions as given")
+                    f"more of their roughness out ({before:.3g} -> {after:.3g} median edge "
+                    f"lengths off the surface); smoothing=0 keeps the positions as given")
                 pos = smoothed
         elif self.smoothing:
             from torch_acs.geometry.smoothing import taubin_smoothed
