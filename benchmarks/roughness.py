@@ -55,7 +55,7 @@ def main(argv=None):
     from torch_acs.datasets.faust_remeshed import FAUSTRemeshed, default_faust_remeshed_root
     from torch_acs.datasets.scape import USABLE, default_scape_root, scape_name
     from torch_acs.geometry.scans import scanned_faces, view_directions
-    from torch_acs.geometry.smoothing import (AUTO_MAX_STEPS, AUTO_MIN_DROP, adaptive_smoothed,
+    from torch_acs.geometry.smoothing import (AUTO_MAX_STEPS, AUTO_MIN_DROP, _adaptive_smoothed,
                                               roughness, taubin_smoothed)
     from torch_acs.geometry.spikes import despiked
     from torch_acs.io import read_mesh
@@ -64,9 +64,8 @@ def main(argv=None):
     t0 = time.perf_counter()
 
     def measure(group, name, pos, face):
-        before = roughness(pos, face)
+        _, steps, before, _ = _adaptive_smoothed(pos, face)  # before: the mesh's roughness
         after = roughness(taubin_smoothed(pos, face, 1), face)
-        steps = adaptive_smoothed(pos, face)[1]
         meshes.append({"group": group, "name": name, "vertices": len(pos),
                        "roughness": before, "drop": 1.0 - after / before, "steps": steps})
         print(f"{group:>22} {name:>14}: {len(pos):6d} vertices, roughness {before:.4f}, "
